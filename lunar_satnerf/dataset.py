@@ -1,0 +1,336 @@
+"""The dataset directory: ``scene.json`` manifest, images, cameras, altimetry, truth.
+
+The schema is documented in ``docs/formats.md``; this module is its single implementation
+(reading, validation, writing). Validation is strict: an unknown or missing key raises
+:class:`~lunar_satnerf.errors.DatasetError` naming the key and the file.
+
+Layout::
+
+    DATASET/scene.json        the manifest (this module)
+    DATASET/images/*.tif      single-band images, uint16 DN or float32 I/F
+    DATASET/cameras/*.json    camera files (or *_rpc.txt), read by cameras.load_camera
+    DATASET/altimetry/*.csv   LOLA shots (PDS ODE RDR CSV columns)
+    DATASET/truth/            simulated datasets only
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DatasetError
+
+__all__ = [
+    "FORMAT_NAME", "FORMAT_VERSION", "ImageRecord", "Dataset", "load_dataset", "parse_manifest", "write_manifest",
+]
+
+FORMAT_NAME = "lunar-satnerf/dataset"
+FORMAT_VERSION = 1
+
+_TOP_REQUIRED = {"site", "altitude_range", "gsd_m", "images"}
+_TOP_OPTIONAL = {
+    "format", "version", "body", "bounds", "effects", "effect_seconds", "reflectance",
+    "altimetry", "truth", "generator", "notes",
+}
+_IMAGE_REQUIRED = {"image", "camera", "sun_direction"}
+_IMAGE_OPTIONAL = {
+    "name", "time", "units", "radiometric_scale", "radiometric_offset", "exposure_s", "split",
+    "true_camera", "shadow_mask", "sensor", "sun_elevation_deg", "sun_azimuth_deg",
+}
+_TRUTH_KEYS = {"dem", "albedo", "points", "shadow_masks", "spec"}
+_UNITS = {"DN", "I/F"}
+_SPLITS = {"train", "test"}
+
+
+def _err(where: str, msg: str) -> DatasetError:
+    return DatasetError(f"{where}: {msg}")
+
+
+def _check_keys(obj, required, optional, where):
+    if not isinstance(obj, dict):
+        raise _err(where, f"expected a JSON object, got {type(obj).__name__}")
+    unknown = sorted(set(obj) - required - optional)
+    if unknown:
+        raise _err(where, f"unknown key {unknown[0]!r} (allowed: {', '.join(sorted(required | optional))})")
+    missing = sorted(required - set(obj))
+    if missing:
+        raise _err(where, f"missing key {missing[0]!r}")
+
+
+def _finite(value, where: str, key: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise _err(where, f"{key!r} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise _err(where, f"{key!r} must be finite, got {value!r}")
+    return v
+
+
+def _pair(value, where: str, key: str) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise _err(where, f"{key!r} must be a [min, max] pair, got {value!r}")
+    lo, hi = (_finite(v, where, key) for v in value)
+    if not lo < hi:
+        raise _err(where, f"{key!r} must have min < max, got {value!r}")
+    return lo, hi
+
+
+@dataclass
+class ImageRecord:
+    """One image of a dataset, with absolute paths and radiometry.
+
+    ``I/F = radiometric_scale * pixel + radiometric_offset`` for ``units == "DN"``; for
+    ``"I/F"`` images the pixels are I/F already (scale 1, offset 0 by default).
+    ``sun_direction`` is the body-fixed unit vector from the scene toward the Sun.
+    """
+
+    name: str
+    image: Path
+    camera: Path
+    sun_direction: np.ndarray
+    time: str | None = None
+    units: str = "DN"
+    radiometric_scale: float = 1.0
+    radiometric_offset: float = 0.0
+    exposure_s: float | None = None
+    split: str = "train"
+    true_camera: Path | None = None
+    shadow_mask: Path | None = None
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class Dataset:
+    """A loaded dataset directory (see the module docstring and ``docs/formats.md``)."""
+
+    root: Path
+    manifest: dict
+    body: object
+    site: tuple[float, float, float]
+    altitude_range: tuple[float, float]
+    gsd_m: float
+    images: list[ImageRecord]
+    bounds: dict | None = None
+    effects: list[str] = field(default_factory=list)
+    effect_seconds: dict = field(default_factory=dict)
+    reflectance: str | None = None
+    altimetry: list[Path] = field(default_factory=list)
+    truth: dict = field(default_factory=dict)
+
+    # ---- geometry ---------------------------------------------------------------------------
+    @property
+    def frame(self):
+        """The scene's local East-North-Up frame at the site (height 0 on the sphere)."""
+        from cameras import LocalFrame
+
+        lon, lat, _ = self.site
+        return LocalFrame(lon, lat, 0.0, self.body)
+
+    def local_bounds(self) -> tuple[float, float, float, float]:
+        """``(east_min, east_max, north_min, north_max)`` in metres in :attr:`frame`.
+
+        Without a ``bounds`` key the scene is taken as what the training cameras' image centres
+        see, which a manifest should state instead.
+        """
+        if self.bounds is not None:
+            (e0, e1), (n0, n1) = self.bounds["east"], self.bounds["north"]
+            return e0, e1, n0, n1
+        raise DatasetError(f"{self.root / 'scene.json'}: no 'bounds' key; add local bounds "
+                           "{'east': [min, max], 'north': [min, max]} in metres")
+
+    # ---- files ------------------------------------------------------------------------------
+    def load_camera(self, i: int, true: bool = False):
+        """The camera of image ``i`` (``true=True``: the unperturbed one, where written)."""
+        from cameras import CameraError, load_camera
+
+        rec = self.images[i]
+        path = rec.true_camera if (true and rec.true_camera is not None) else rec.camera
+        try:
+            return load_camera(path, body=self.body)
+        except CameraError as exc:
+            raise DatasetError(f"image {rec.name!r}: camera file {path}: {exc}") from None
+
+    def load_image(self, i: int, check_camera=None) -> np.ndarray:
+        """Image ``i`` as float64 I/F ``(H, W)``; ``check_camera`` (a camera) checks the size."""
+        from .imageio import read_image
+
+        rec = self.images[i]
+        raw = read_image(rec.image).astype(np.float64)
+        if check_camera is not None:
+            h, w = raw.shape
+            if (w, h) != (check_camera.width, check_camera.height):
+                raise DatasetError(
+                    f"image {rec.name!r}: {rec.image.name} is {w} x {h} px but its camera "
+                    f"{rec.camera.name} is {check_camera.width} x {check_camera.height}; "
+                    "fix the camera file or the image")
+        return raw * rec.radiometric_scale + rec.radiometric_offset
+
+    def split_indices(self, split: str) -> list[int]:
+        return [i for i, r in enumerate(self.images) if r.split == split]
+
+
+def _resolve(root: Path, rel, where: str, key: str, must_exist: bool = True) -> Path:
+    if not isinstance(rel, str) or not rel:
+        raise _err(where, f"{key!r} must be a relative path string, got {rel!r}")
+    p = (root / rel).resolve() if not os.path.isabs(rel) else Path(rel)
+    if must_exist and not p.exists():
+        raise _err(where, f"{key!r} names {rel!r}, which does not exist under {root}")
+    return p
+
+
+def load_dataset(root, check_files: bool = True) -> Dataset:
+    """Read and validate ``root/scene.json``.
+
+    Raises :class:`DatasetError` naming the offending key for a malformed manifest, and naming
+    the file for a missing image or camera (``check_files=False`` skips the file checks).
+    """
+    root = Path(root)
+    mpath = root / "scene.json"
+    if not root.is_dir():
+        raise DatasetError(f"dataset directory {root} does not exist; give the folder that holds scene.json")
+    if not mpath.is_file():
+        raise DatasetError(f"{root} has no scene.json; is it a dataset directory (see docs/formats.md)?")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except json.JSONDecodeError as exc:
+        raise DatasetError(f"{mpath}: not valid JSON ({exc})") from None
+    return parse_manifest(root, manifest, check_files=check_files, where=str(mpath))
+
+
+def parse_manifest(root, manifest: dict, check_files: bool = True, where: str | None = None) -> Dataset:
+    """Validate a manifest dict whose relative paths are relative to ``root``."""
+    from cameras import body_from_name
+    from cameras.errors import CameraError
+
+    root = Path(root)
+    where = where or str(root / "scene.json")
+    _check_keys(manifest, _TOP_REQUIRED, _TOP_OPTIONAL, where)
+    if manifest.get("format", FORMAT_NAME) != FORMAT_NAME:
+        raise _err(where, f"'format' is {manifest['format']!r}, expected {FORMAT_NAME!r}")
+    if int(manifest.get("version", FORMAT_VERSION)) > FORMAT_VERSION:
+        raise _err(where, f"'version' {manifest['version']} is newer than this software reads ({FORMAT_VERSION})")
+    try:
+        body = body_from_name(manifest.get("body", "moon"))
+    except CameraError as exc:
+        raise _err(where, f"'body': {exc}") from None
+
+    site = manifest["site"]
+    _check_keys(site, {"lon", "lat"}, {"h"}, f"{where} 'site'")
+    lon = _finite(site["lon"], where, "site.lon")
+    lat = _finite(site["lat"], where, "site.lat")
+    if not -90.0 <= lat <= 90.0:
+        raise _err(where, f"'site.lat' must be in [-90, 90], got {lat}")
+    h0 = _finite(site.get("h", 0.0), where, "site.h")
+    alt = _pair(manifest["altitude_range"], where, "altitude_range")
+    gsd = _finite(manifest["gsd_m"], where, "gsd_m")
+    if gsd <= 0:
+        raise _err(where, f"'gsd_m' must be positive, got {gsd}")
+
+    bounds = manifest.get("bounds")
+    if bounds is not None:
+        _check_keys(bounds, {"east", "north"}, set(), f"{where} 'bounds'")
+        bounds = {"east": _pair(bounds["east"], where, "bounds.east"),
+                  "north": _pair(bounds["north"], where, "bounds.north")}
+
+    effects = manifest.get("effects", [])
+    if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
+        raise _err(where, f"'effects' must be a list of names, got {effects!r}")
+    effect_seconds = manifest.get("effect_seconds", {})
+    if not isinstance(effect_seconds, dict):
+        raise _err(where, "'effect_seconds' must be an object {effect: seconds}")
+
+    imgs = manifest["images"]
+    if not isinstance(imgs, list) or not imgs:
+        raise _err(where, "'images' must be a non-empty list")
+    records = []
+    names = set()
+    for k, entry in enumerate(imgs):
+        w = f"{where} images[{k}]"
+        _check_keys(entry, _IMAGE_REQUIRED, _IMAGE_OPTIONAL, w)
+        name = str(entry.get("name", Path(str(entry["image"])).stem))
+        if name in names:
+            raise _err(w, f"duplicate image name {name!r}")
+        names.add(name)
+        sun = np.asarray(entry["sun_direction"], dtype=np.float64) if isinstance(entry["sun_direction"], list) else None
+        if sun is None or sun.shape != (3,) or not np.all(np.isfinite(sun)) or np.linalg.norm(sun) < 1e-9:
+            raise _err(w, f"'sun_direction' must be a non-zero [x, y, z] body-fixed vector, got {entry['sun_direction']!r}")
+        units = entry.get("units", "DN")
+        if units not in _UNITS:
+            raise _err(w, f"'units' must be one of {sorted(_UNITS)}, got {units!r}")
+        split = entry.get("split", "train")
+        if split not in _SPLITS:
+            raise _err(w, f"'split' must be one of {sorted(_SPLITS)}, got {split!r}")
+        extra = {k2: entry[k2] for k2 in ("sensor", "sun_elevation_deg", "sun_azimuth_deg") if k2 in entry}
+        records.append(ImageRecord(
+            name=name,
+            image=_resolve(root, entry["image"], w, "image", check_files),
+            camera=_resolve(root, entry["camera"], w, "camera", check_files),
+            sun_direction=sun / np.linalg.norm(sun),
+            time=entry.get("time"),
+            units=units,
+            radiometric_scale=_finite(entry.get("radiometric_scale", 1.0), w, "radiometric_scale"),
+            radiometric_offset=_finite(entry.get("radiometric_offset", 0.0), w, "radiometric_offset"),
+            exposure_s=None if entry.get("exposure_s") is None else _finite(entry["exposure_s"], w, "exposure_s"),
+            split=split,
+            true_camera=None if "true_camera" not in entry else _resolve(root, entry["true_camera"], w, "true_camera", check_files),
+            shadow_mask=None if "shadow_mask" not in entry else _resolve(root, entry["shadow_mask"], w, "shadow_mask", check_files),
+            extra=extra,
+        ))
+
+    alt_files = manifest.get("altimetry", [])
+    if not isinstance(alt_files, list):
+        raise _err(where, "'altimetry' must be a list of CSV paths")
+    altimetry = [_resolve(root, a, where, "altimetry", check_files) for a in alt_files]
+
+    truth_in = manifest.get("truth", {})
+    if not isinstance(truth_in, dict):
+        raise _err(where, "'truth' must be an object")
+    unknown = sorted(set(truth_in) - _TRUTH_KEYS)
+    if unknown:
+        raise _err(where, f"unknown key 'truth.{unknown[0]}' (allowed: {', '.join(sorted(_TRUTH_KEYS))})")
+    truth = {}
+    for key, val in truth_in.items():
+        if key == "shadow_masks":
+            truth[key] = [_resolve(root, v, where, "truth.shadow_masks", check_files) for v in val]
+        elif key == "spec":
+            truth[key] = val
+        else:
+            truth[key] = _resolve(root, val, where, f"truth.{key}", check_files)
+
+    return Dataset(
+        root=root, manifest=manifest, body=body, site=(lon, lat, h0), altitude_range=alt, gsd_m=gsd,
+        images=records, bounds=bounds, effects=list(effects), effect_seconds=dict(effect_seconds),
+        reflectance=manifest.get("reflectance"), altimetry=altimetry, truth=truth,
+    )
+
+
+def write_manifest(root, manifest: dict) -> Path:
+    """Write ``root/scene.json`` atomically (temporary name, then rename) and validate it.
+
+    ``format`` and ``version`` are filled in. Returns the manifest path.
+    """
+    root = Path(root)
+    full = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **manifest}
+    text = json.dumps(full, indent=2, default=_json_default) + "\n"
+    parse_manifest(root, json.loads(text), check_files=False)
+    path = root / "scene.json"
+    tmp = root / f".scene.json.tmp{os.getpid()}"
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")

@@ -1,0 +1,96 @@
+"""Single-band image files through OpenImageIO.
+
+Two pitfalls measured here (DESIGN.md): OpenImageIO writes a 2-D ``(H, W)`` array as scrambled
+pixels while reporting success, so arrays are always passed as ``(H, W, 1)``; and TIFF keeps
+only ``ImageDescription`` of the metadata, so radiometric scales live in ``scene.json``.
+Writes go to a temporary name in the same folder and are renamed, so a failed write leaves
+nothing behind.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DatasetError
+
+__all__ = ["read_image", "write_image", "image_size"]
+
+_FORMATS = {np.dtype(np.uint16): "uint16", np.dtype(np.float32): "float", np.dtype(np.uint8): "uint8"}
+
+
+def _oiio():
+    import OpenImageIO as oiio
+
+    return oiio
+
+
+def write_image(path, array, description: str | None = None) -> Path:
+    """Write a ``(H, W)`` uint8 / uint16 / float32 array as a single-band image (TIFF by suffix).
+
+    Returns the path written. Raises :class:`DatasetError` for an unsupported dtype or shape.
+    """
+    oiio = _oiio()
+    path = Path(path)
+    arr = np.asarray(array)
+    if arr.ndim != 2:
+        raise DatasetError(f"write_image wants a (H, W) array, got shape {arr.shape}")
+    if arr.dtype not in _FORMATS:
+        raise DatasetError(f"write_image supports uint8, uint16 and float32, got {arr.dtype}")
+    h, w = arr.shape
+    spec = oiio.ImageSpec(w, h, 1, _FORMATS[arr.dtype])
+    if description:
+        spec.attribute("ImageDescription", description)
+    if path.suffix.lower() in (".tif", ".tiff"):
+        spec.attribute("compression", "zip")
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")
+    out = oiio.ImageOutput.create(str(tmp))
+    if out is None:
+        raise DatasetError(f"OpenImageIO cannot write {path.suffix!r} files: {oiio.geterror()}")
+    try:
+        ok = out.open(str(tmp), spec) and out.write_image(np.ascontiguousarray(arr[:, :, None]))
+        err = out.geterror()
+    finally:
+        out.close()
+    if not ok:
+        tmp.unlink(missing_ok=True)
+        raise DatasetError(f"could not write image {path}: {err}")
+    os.replace(tmp, path)
+    return path
+
+
+def image_size(path) -> tuple[int, int]:
+    """``(width, height)`` of an image file without reading its pixels."""
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise DatasetError(f"cannot open image {path}: {oiio.geterror()}; check the file exists and is an image")
+    try:
+        spec = inp.spec()
+        return int(spec.width), int(spec.height)
+    finally:
+        inp.close()
+
+
+def read_image(path, dtype=None) -> np.ndarray:
+    """Read a single-band image as a ``(H, W)`` array (its own dtype, or ``dtype`` if given).
+
+    A multi-band image keeps its first band. Raises :class:`DatasetError` if unreadable.
+    """
+    oiio = _oiio()
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise DatasetError(f"cannot open image {path}: {oiio.geterror()}; check the file exists and is an image")
+    try:
+        spec = inp.spec()
+        fmt = str(spec.format)
+        want = {"uint16": "uint16", "uint8": "uint8"}.get(fmt, "float")
+        data = inp.read_image(0, 0, 0, 1, want)
+        if data is None:
+            raise DatasetError(f"cannot read pixels of {path}: {inp.geterror()}")
+    finally:
+        inp.close()
+    arr = np.asarray(data).reshape(spec.height, spec.width, -1)[:, :, 0]
+    return arr.astype(dtype) if dtype is not None else arr

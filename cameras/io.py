@@ -135,7 +135,7 @@ def load_camera(path, body: Body = MOON):
     stripped = text.lstrip()
     if not stripped:
         raise CameraFileError(f"{name}: empty file; {_accepted()}")
-    if stripped[0] == "{":
+    if stripped[0] in "{[":
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -194,11 +194,25 @@ def _from_json(d, body: Body, name: str):
 
 
 def save_camera(camera, path) -> Path:
-    """Write ``camera`` to ``path``: our JSON (``.json``), RPC text (``.txt``) or GeoTIFF tags
-    (``.tif``, ``.tiff``; RPC cameras only). Atomic: a temporary name, then a rename.
+    """Write ``camera`` to ``path``, the format chosen by the suffix.
 
-    Returns the path written. Raises :class:`~cameras.errors.CameraFileError` for a suffix that
-    does not fit the camera.
+    Parameters
+    ----------
+    camera:
+        Any camera with ``to_dict()``; RPC cameras also in the vendor forms.
+    path:
+        ``.json``: our JSON (any camera); ``.txt``: IKONOS-style RPC text (RPC cameras);
+        ``.tif`` / ``.tiff``: a sparse GeoTIFF carrying the RPC tags (RPC cameras).
+
+    Returns
+    -------
+    The path written. The file is written under a temporary name in the same folder and renamed,
+    so a failure leaves no partial file.
+
+    Raises
+    ------
+    CameraFileError
+        A suffix that does not fit the camera.
     """
     path = Path(path)
     suffix = path.suffix.lower()

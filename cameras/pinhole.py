@@ -180,7 +180,8 @@ class PinholeCamera(Camera):
     def to_camera_frame(self, xyz) -> np.ndarray:
         """Body-fixed points ``(..., 3)`` (m) to camera-frame points ``(..., 3)`` (m)."""
         xyz = as_points(xyz)
-        return (xyz - self.center) @ self.R.T
+        # einsum, not matmul: OpenBLAS threads (n, 3) x (3, 3) products, which is slower
+        return np.einsum("...j,ij->...i", xyz - self.center, self.R)
 
     def project(self, xyz) -> np.ndarray:
         """Pixels ``(..., 2)`` (col, row) of body-fixed points ``(..., 3)`` in metres.
@@ -196,7 +197,7 @@ class PinholeCamera(Camera):
             uv = xc[..., :2] / zs[..., None]
             if self.distortion is not None:
                 uv = self.distortion.distort(uv)
-            pix = uv @ self.K[:2, :2].T + self.K[:2, 2]
+            pix = np.einsum("...j,ij->...i", uv, self.K[:2, :2]) + self.K[:2, 2]
         pix[~np.isfinite(pix).all(axis=-1)] = np.nan
         return pix
 
@@ -207,10 +208,10 @@ class PinholeCamera(Camera):
         camera. Non-finite pixels, and pixels the distortion cannot invert, give NaN.
         """
         pix = as_pixels(pix)
-        uvd = (pix - self.K[:2, 2]) @ self._Kinv[:2, :2].T
+        uvd = np.einsum("...j,ij->...i", pix - self.K[:2, 2], self._Kinv[:2, :2])
         uv = self.distortion.undistort(uvd) if self.distortion is not None else uvd
         d_cam = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
-        dirs = d_cam @ self.R
+        dirs = np.einsum("...j,jk->...k", d_cam, self.R)
         dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
         origins = np.broadcast_to(self.center, dirs.shape).copy()
         origins[~np.isfinite(dirs).all(axis=-1)] = np.nan

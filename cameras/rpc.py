@@ -236,10 +236,9 @@ class RPCCamera(Camera):
 
     def _forward(self, L, P, H, jac: bool = False, M=None):
         """Pixels of flat normalised coordinates; with ``jac`` also d(col, row)/d(L, P)."""
-        M = rpc_monomials(L, P, H, M)
-        V = self.coeffs @ M
-        ln, ld, sn, sd = V
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            M = rpc_monomials(L, P, H, M)
+            ln, ld, sn, sd = self.coeffs @ M
             bad = ~((np.abs(ld) >= self._den_tol[0]) & (np.abs(sd) >= self._den_tol[1]))
             rl = ln / ld
             rs = sn / sd

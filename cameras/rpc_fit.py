@@ -11,9 +11,13 @@ column) the linearised equations
 
 are solved in the least-squares sense with weights ``1 / D(x)`` from the previous solution
 (iterative reweighting: the linearised residual is ``D`` times the true one), and with a
-Tikhonov term ``lambda |coefficients|^2`` that keeps the nearly collinear numerator and
-denominator terms from blowing up. ``lambda`` is the ``regularization`` argument times the
-mean diagonal of the normal matrix, so it does not depend on the number of points.
+Tikhonov term ``lambda |b|^2`` on the denominator coefficients, which keeps the nearly
+collinear numerator and denominator terms from blowing up (a large ``lambda`` leaves a plain
+polynomial, a small one a free rational function). ``lambda`` is the ``regularization``
+argument times the mean diagonal of the normal matrix, so it does not depend on the number of
+points. Should the fitted denominator still drop below 0.1 anywhere on the fit or check grid
+(a pole close to the box), the fit is repeated with ``lambda`` 100 times larger, up to four
+times; the report gives the value finally used.
 
 Degree 1 uses the 4 terms ``1, L, P, H``; degree 2 the first 10; degree 3 all 20 (the rest are
 zero). Accuracy is reported on an independent check grid offset by half a step in every
@@ -44,6 +48,8 @@ __all__ = ["fit_rpc", "RPCFitReport", "footprint_bounds"]
 
 #: number of RPC00B terms of a polynomial of each degree
 _N_TERMS = {1: 4, 2: 10, 3: 20}
+#: a fitted denominator below this anywhere on the grids means a pole nearby: refit, more damped
+_MIN_DENOMINATOR = 0.1
 
 
 @dataclass(frozen=True)
@@ -68,7 +74,7 @@ class RPCFitReport:
     grid:
         ``(nx, ny, nz)`` of the fit grid.
     regularization:
-        The relative Tikhonov weight used.
+        The relative Tikhonov weight finally used (see :func:`fit_rpc`).
     iterations:
         Reweighting iterations run.
     min_denominator:
@@ -140,7 +146,9 @@ def _solve_axis(M, y, nt, lam_rel, max_iter):
         yw = y * w
         N = Aw.T @ Aw
         lam = lam_rel * float(np.trace(N)) / N.shape[0]
-        x_new = np.linalg.solve(N + lam * np.eye(N.shape[0]), Aw.T @ yw)
+        reg = np.zeros(N.shape[0])
+        reg[nt:] = lam  # only the denominator: at lam -> inf the model becomes a polynomial
+        x_new = np.linalg.solve(N + np.diag(reg), Aw.T @ yw)
         den = 1.0 + A0[:, 1:] @ x_new[nt:]
         with np.errstate(divide="ignore"):
             w = 1.0 / den
@@ -156,7 +164,7 @@ def _solve_axis(M, y, nt, lam_rel, max_iter):
     return num, dn, it
 
 
-def fit_rpc(camera, bounds, heights, degree: int = 3, *, grid=None, regularization: float = 1e-10,
+def fit_rpc(camera, bounds, heights, degree: int = 3, *, grid=None, regularization: float = 1e-8,
             body: Body | None = None, max_iter: int = 10) -> RPCCamera:
     """Fit an RPC00B model to ``camera`` over a ground box.
 
@@ -176,7 +184,8 @@ def fit_rpc(camera, bounds, heights, degree: int = 3, *, grid=None, regularizati
         ``(nx, ny, nz)`` fit-grid points along longitude, latitude and height; default
         ``(7, 7, 3)``, ``(11, 11, 5)`` and ``(21, 21, 11)`` for degrees 1, 2, 3.
     regularization:
-        Relative Tikhonov weight (times the mean diagonal of the normal matrix).
+        Relative Tikhonov weight on the denominator coefficients (times the mean diagonal of
+        the normal matrix); raised automatically if the fit has a pole near the box.
     body:
         Body of the geographic coordinates; default ``camera.body``.
     max_iter:
@@ -241,8 +250,18 @@ def fit_rpc(camera, bounds, heights, degree: int = 3, *, grid=None, regularizati
     M = rpc_monomials(L, P, H).T
     yc = (pix[:, 0] - samp_c) / samp_scale
     yr = (pix[:, 1] - line_c) / line_scale
-    line_num, line_den, it_l = _solve_axis(M, yr, nt, reg, max_iter)
-    samp_num, samp_den, it_s = _solve_axis(M, yc, nt, reg, max_iter)
+    hzc = mid(nz) if h1 > h0 else np.zeros(1)
+    Lc, Pc, Hc, pixc = sample(mid(nx), mid(ny), hzc)
+    Mall = rpc_monomials(np.concatenate([L, Lc]), np.concatenate([P, Pc]), np.concatenate([H, Hc]))
+
+    lam = reg
+    for attempt in range(5):
+        line_num, line_den, it_l = _solve_axis(M, yr, nt, lam, max_iter)
+        samp_num, samp_den, it_s = _solve_axis(M, yc, nt, lam, max_iter)
+        min_den = float(np.min(np.stack([line_den, samp_den]) @ Mall))
+        if min_den >= _MIN_DENOMINATOR or attempt == 4:
+            break
+        lam = max(lam * 100.0, 1e-10)
 
     rpc = RPCCamera(
         np.stack([line_num, line_den, samp_num, samp_den]),
@@ -262,16 +281,12 @@ def fit_rpc(camera, bounds, heights, degree: int = 3, *, grid=None, regularizati
         return float(np.sqrt(np.mean(e * e))), float(e.max())
 
     fit_rms, fit_max = errors(L, P, H, pix)
-    hzc = mid(nz) if h1 > h0 else np.zeros(1)
-    Lc, Pc, Hc, pixc = sample(mid(nx), mid(ny), hzc)
     rms, mx = errors(Lc, Pc, Hc, pixc)
-    Mall = rpc_monomials(np.concatenate([L, Lc]), np.concatenate([P, Pc]), np.concatenate([H, Hc]))
-    dens = rpc.coeffs[[1, 3]] @ Mall
     rpc.fit_report = RPCFitReport(
         degree=degree, n_fit_points=int(L.size), rms_px=rms, max_px=mx, n_check_points=int(Lc.size),
         fit_rms_px=fit_rms, fit_max_px=fit_max, seconds=time.perf_counter() - t_start,
-        grid=(nx, ny, nz), regularization=reg, iterations=max(it_l, it_s),
-        min_denominator=float(np.min(dens)),
+        grid=(nx, ny, nz), regularization=lam, iterations=max(it_l, it_s),
+        min_denominator=min_den,
     )
     return rpc
 

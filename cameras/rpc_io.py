@@ -298,11 +298,14 @@ def read_rpc_geotiff(path, *, body: Body = MOON, altitude_range=None) -> RPCCame
     """
     import rasterio
     from rasterio.errors import RasterioIOError
+    import warnings
 
     try:
-        with rasterio.open(path) as src:
-            md = src.tags(ns="RPC")
-            width, height = src.width, src.height
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
+            with rasterio.open(path) as src:
+                md = src.tags(ns="RPC")
+                width, height = src.width, src.height
     except RasterioIOError as exc:
         raise CameraFileError(f"{path}: GDAL cannot open it as a raster ({exc})") from None
     if not md:

@@ -14,7 +14,10 @@ import sys
 from .common import setup_logging, user_error_types
 
 #: subcommand name -> module in this package; each module has ``add_parser`` and ``run``
-SUBCOMMANDS = {}
+SUBCOMMANDS = {
+    "compare": "compare",
+    "fit-rpc": "fit_rpc",
+}
 
 EPILOG = """examples:
   lunar-dem demo --out demo_out

@@ -64,10 +64,23 @@ RPC_TERMS = (
     (0, 1, 2), (2, 0, 1), (0, 2, 1), (0, 0, 3),
 )
 
-#: points evaluated per block. Small enough for the (20, n) monomials to stay in cache, and
-#: for OpenBLAS to run the (4, 20) x (20, n) products on one thread (it threads products of
-#: more than 65536 * 4 multiply-adds, which costs more than it gains on a busy machine)
-_BLOCK = 3072
+#: points evaluated per block: the (20, n) monomials stay in cache
+_BLOCK = 6144
+#: rows per matrix product in :func:`_small_matmul`: OpenBLAS threads products of more than
+#: 65536 * 4 multiply-adds, which costs far more than it gains for these thin products on a
+#: busy machine; 2 x 20 x 6144 stays below that
+_ROWS_PER_PRODUCT = 2
+
+
+def _small_matmul(A: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``A @ M`` for a few-row ``A`` and a wide ``M``, in products small enough for one thread."""
+    k = A.shape[0]
+    if k <= _ROWS_PER_PRODUCT:
+        return A @ M
+    out = np.empty((k, M.shape[1]))
+    for i in range(0, k, _ROWS_PER_PRODUCT):
+        np.matmul(A[i:i + _ROWS_PER_PRODUCT], M, out=out[i:i + _ROWS_PER_PRODUCT])
+    return out
 #: chord iterations (approximate inverse Jacobian) before localization falls back to Newton
 _CHORD_ITERS = 4
 #: relative threshold below which a denominator counts as zero
@@ -238,17 +251,22 @@ class RPCCamera(Camera):
         """Pixels of flat normalised coordinates; with ``jac`` also d(col, row)/d(L, P)."""
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             M = rpc_monomials(L, P, H, M)
-            ln, ld, sn, sd = self.coeffs @ M
-            bad = ~((np.abs(ld) >= self._den_tol[0]) & (np.abs(sd) >= self._den_tol[1]))
+            ln, ld, sn, sd = _small_matmul(self.coeffs, M)
             rl = ln / ld
             rs = sn / sd
-            row = self.line_off + self.pixel_shift + self.line_scale * rl
-            col = self.samp_off + self.pixel_shift + self.samp_scale * rs
-            row[bad] = np.nan
-            col[bad] = np.nan
+            row = rl * self.line_scale
+            row += self.line_off + self.pixel_shift
+            col = rs * self.samp_scale
+            col += self.samp_off + self.pixel_shift
+            # |den| >= tol is False for NaN too; NaN inputs already give NaN pixels
+            bad = np.abs(ld) < self._den_tol[0]
+            bad |= np.abs(sd) < self._den_tol[1]
+            if bad.any():
+                row[bad] = np.nan
+                col[bad] = np.nan
             if not jac:
                 return col, row
-            D = self._jac_mat @ M[:10]
+            D = _small_matmul(self._jac_mat, M[:10])
             # d(N/D) = (dN - (N/D) dD) / D
             row_l = self.line_scale * (D[0] - rl * D[1]) / ld
             col_l = self.samp_scale * (D[2] - rs * D[3]) / sd
@@ -380,13 +398,15 @@ class RPCCamera(Camera):
         cn, rn = self._normalize_pixels(tc, tr)
         Mi = rpc_monomials(cn, rn, H, M[:, :n])
         guess = inv @ Mi
-        gd = self._inverse_jac @ Mi[:10]  # dL/dc, dP/dc, dL/dr, dP/dr (normalised)
+        gd = _small_matmul(self._inverse_jac, Mi[:10])  # dL/dc, dP/dc, dL/dr, dP/dr (normalised)
         L, P = guess[0], guess[1]
-        idx = np.flatnonzero(np.isfinite(L) & np.isfinite(P) & np.isfinite(H))
-        if idx.size < n:
-            L, P, Hs, tcs, trs, gd = L[idx], P[idx], H[idx], tc[idx], tr[idx], gd[:, idx]
-        else:
+        finite = np.isfinite(L + P)  # NaN pixels or heights make the guess NaN
+        if finite.all():
+            idx = np.arange(n)
             Hs, tcs, trs = H, tc, tr
+        else:
+            idx = np.flatnonzero(finite)
+            L, P, Hs, tcs, trs, gd = L[idx], P[idx], H[idx], tc[idx], tr[idx], gd[:, idx]
         iterations = 0
         # chord phase
         for _ in range(_CHORD_ITERS):

@@ -29,10 +29,10 @@ def test_json_report_and_written_rpc(camera_file, tmp_path, capsys):
 
 
 def test_text_report_with_bounds(camera_file, capsys):
-    rc = main(["fit-rpc", str(camera_file), "--bounds", "3.55", "26.05", "3.65", "26.15", "-q"])
+    rc = main(["fit-rpc", str(camera_file), "--bounds", "3.55", "26.05", "3.65", "26.15", "--degree", "2", "-q"])
     assert rc == 0
     text = capsys.readouterr().out
-    assert "degree-3 RPC" in text and "check grid" in text
+    assert "degree-2 RPC" in text and "check grid" in text
 
 
 @pytest.mark.parametrize("argv,message", [

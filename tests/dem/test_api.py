@@ -1,0 +1,57 @@
+"""The public API of ``dem``: every exported name resolves and is documented, the contract names
+exist with their signatures, ``dem.hillshade`` stays the function, and the doctests pass."""
+
+from __future__ import annotations
+
+import doctest
+import importlib
+import inspect
+import subprocess
+import sys
+
+import pytest
+
+import dem
+
+MODULES = ["grid", "raster", "hillshade", "stats", "align", "altimetry", "tracks", "compare", "pointcloud",
+           "plots", "_atomic"]
+
+
+def test_every_export_resolves_and_has_a_docstring():
+    for name in dem.__all__:
+        obj = getattr(dem, name)
+        if callable(obj):
+            assert (obj.__doc__ or "").strip(), f"dem.{name} has no docstring"
+
+
+def test_contract_signatures():
+    assert list(inspect.signature(dem.MapGrid).parameters) == ["crs", "transform", "shape"]
+    assert list(inspect.signature(dem.MapGrid.for_site).parameters) == ["lon", "lat", "bounds_local", "posting_m",
+                                                                         "body", "crs"]
+    assert list(inspect.signature(dem.DEM).parameters) == ["heights", "grid", "nodata", "tags"]
+    assert list(inspect.signature(dem.write_dem).parameters) == ["dem", "path", "tags"]
+    assert list(inspect.signature(dem.compare_dems).parameters)[:3] == ["a", "b", "out_diff"]
+    assert list(inspect.signature(dem.compare_altimetry).parameters) == ["dem", "shots", "align"]
+    sig = inspect.signature(dem.write_raster).parameters
+    assert [p for p in sig if sig[p].kind is inspect.Parameter.KEYWORD_ONLY][:2] == ["kind", "units"]
+    assert inspect.signature(dem.hillshade).parameters["azimuth"].default == 315
+    assert set(["lon", "lat", "height_m", "utc", "spot", "track", "sc_lon", "sc_lat", "sc_radius_km", "sol_inc",
+                "sol_phs"]) <= set(inspect.signature(dem.AltimetryShots).parameters)
+
+
+def test_hillshade_name_is_the_function_even_after_importing_its_module():
+    code = ("import dem.hillshade, dem.plots, dem; from dem.hillshade import horn_gradient; "
+            "assert callable(dem.hillshade) and dem.hillshade.__name__ == 'hillshade'")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_import_dem_does_not_load_torch_or_rasterio():
+    code = "import sys, dem; assert 'torch' not in sys.modules and 'rasterio' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_doctests(name):
+    mod = importlib.import_module(f"dem.{name}")
+    result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.failed == 0

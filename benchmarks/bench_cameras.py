@@ -54,9 +54,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("LUNAR_SATNERF_SHARED_DATA", ROOT.parent / "shared" / "data"))
 
 
-def median_time(fn, repeats):
+def median_time(fn, repeats, warmup=True):
     """Median wall time of ``repeats`` calls (after one warm-up call) and the last result."""
-    result = fn()
+    result = fn() if warmup else None
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
@@ -92,7 +92,8 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    nproc = subprocess.run(["nproc"], capture_output=True, text=True).stdout.strip() or str(os.cpu_count())
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}  # nproc obeys it
+    nproc = subprocess.run(["nproc"], capture_output=True, text=True, env=env).stdout.strip() or str(os.cpu_count())
     return f"{nproc} cores ({cpu})"
 
 
@@ -148,11 +149,13 @@ def bench_rpc(name, cam, n, repeats, rpcm_model, rows, sweep):
                  f"max reprojection {fmt(err)} px (threshold 1e-6, 50 iterations)"))
     if rpcm_model is not None:
         ref = rpcm_model(dict(md), dict_format="geotiff")
-        vc, vr = pix[:, 0] - 0.5, pix[:, 1] - 0.5
-        t_rpcm, (rlo, rla) = median_time(lambda: ref.localization(vc, vr, h), max(1, min(repeats, 5)))
-        err, frac = reproj(np.asarray(rlo), np.asarray(rla))
-        rows.append((f"RPC localize 1e-6 px, {name}", f"{n:.0e}", "rpcm", t_rpcm,
-                     f"max reprojection {fmt(err)} px (its own stop: 1e-9 normalised)"))
+        m = min(n, 200_000)  # rpcm takes seconds per 1e5 points: time a subset, scale linearly
+        vc, vr, hm = pix[:m, 0] - 0.5, pix[:m, 1] - 0.5, h[:m]
+        t_rpcm, (rlo, rla) = median_time(lambda: ref.localization(vc, vr, hm), repeats, warmup=False)
+        e = np.linalg.norm(cam.project_lonlat(np.asarray(rlo), np.asarray(rla), hm) - pix[:m], axis=-1)
+        rows.append((f"RPC localize 1e-6 px, {name}", f"{n:.0e}", "rpcm", t_rpcm * n / m,
+                     f"max reprojection {fmt(float(np.nanmax(e)))} px (its own stop: 1e-9 normalised; "
+                     f"timed on {m:.0e} points, scaled)"))
 
     if sweep is not None:
         m = min(n, 200_000)
@@ -160,7 +163,7 @@ def bench_rpc(name, cam, n, repeats, rpcm_model, rows, sweep):
         for tol in (1e-2, 1e-4, 1e-6, 1e-8):
             t, (lo, la, ok) = median_time(lambda: cam.localize(sub_pix, sub_h, return_converged=True, tol_px=tol), repeats)
             e = np.linalg.norm(cam.project_lonlat(lo, la, sub_h) - sub_pix, axis=-1)
-            sweep.append(("ours", tol, t * n / m, float(np.nanmax(e))))
+            sweep.append(("ours", tol, t * n / m, float(np.nanmax(e))))  # may be exactly 0
             with RPCTransformer(rpc, RPC_PIXEL_ERROR_THRESHOLD=tol, RPC_MAX_ITERATIONS=50) as tr:
                 t, g = median_time(lambda: tr._transform(sub_pix[:, 0].copy(), sub_pix[:, 1].copy(), sub_h,
                                                          transform_direction=TransformDirection.forward), repeats)
@@ -269,12 +272,12 @@ def plot(sweep, path, n):
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for who, marker in (("ours", "o"), ("GDAL", "s")):
-        pts = [(t, e, tol) for w, tol, t, e in sweep if w == who]
+        pts = [(t, max(e, 1e-12), tol) for w, tol, t, e in sweep if w == who]  # 0 plotted at 1e-12
         ax.plot([p[1] for p in pts], [p[0] for p in pts], marker=marker, label=who)
         for t, e, tol in pts:
             ax.annotate(f"tol {tol:g}", (e, t), textcoords="offset points", xytext=(4, 4), fontsize=7)
     ax.set_xscale("log")
-    ax.set_xlabel("max reprojection error reached (px)")
+    ax.set_xlabel("max reprojection error reached (px; exact 0 drawn at 1e-12)")
     ax.set_ylabel(f"seconds per {n:.0e} points")
     ax.set_title("RPC localization (IKONOS): time vs accuracy")
     ax.grid(True, which="both", alpha=0.3)
@@ -300,6 +303,9 @@ def render(rows, fits, sweep, notes, n, repeats, blas_threads, rasterio, rpcm_mo
         f"- BLAS threads: {blas_threads}; every time is the median of {repeats} runs after a warm-up; "
         f"the whole run took {total:.0f} s",
         "- pixels: (col, row), top-left pixel centre at (0.5, 0.5) (GDAL's convention; rpcm's is 0.5 px less)",
+        "- rpcm's localization is timed on 2e5 points without a warm-up call and scaled to 1e6 (it takes seconds)",
+        "- localization accuracy: ours stops when the Euclidean reprojection error is <= the threshold; "
+        "GDAL's threshold is not a Euclidean bound (its results exceed it slightly)",
         "",
         "## Projection and localization",
         "",

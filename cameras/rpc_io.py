@@ -31,6 +31,7 @@ import os
 import re
 import struct
 import tempfile
+import warnings
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -298,7 +299,6 @@ def read_rpc_geotiff(path, *, body: Body = MOON, altitude_range=None) -> RPCCame
     """
     import rasterio
     from rasterio.errors import RasterioIOError
-    import warnings
 
     try:
         with warnings.catch_warnings():
@@ -357,8 +357,6 @@ def write_rpc_geotiff(camera: RPCCamera, path, image=None) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.tif", dir=path.parent or ".")
     os.close(fd)
     try:
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", rasterio.errors.NotGeoreferencedWarning)
             with rasterio.open(tmp, "w", **profile) as dst:

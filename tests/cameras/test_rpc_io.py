@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cameras import EARTH, RPCCamera
 from cameras.errors import CameraError, CameraFileError
@@ -162,3 +164,24 @@ def test_satnerf_rejections(tmp_path):
     path.write_text("{not json")
     with pytest.raises(CameraFileError, match="not valid JSON"):
         read_satnerf_json(path)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e300, max_value=1e300)
+nonzero = finite.filter(lambda v: v != 0.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(coeffs=st.lists(finite, min_size=80, max_size=80), offs=st.lists(finite, min_size=5, max_size=5),
+       scales=st.lists(nonzero, min_size=5, max_size=5))
+def test_text_and_json_round_trips_are_bit_exact(tmp_path_factory, coeffs, offs, scales):
+    from cameras import load_camera, save_camera
+
+    c = np.array(coeffs).reshape(4, 20)
+    c[[1, 3], 0] = 1.0
+    names = ("line", "samp", "lat", "lon", "height")
+    kw = {f"{n}_off": v for n, v in zip(names, offs)} | {f"{n}_scale": v for n, v in zip(names, scales)}
+    cam = RPCCamera(c, width=10, height=10, altitude_range=(-1.0, 1.0), **kw)
+    d = tmp_path_factory.mktemp("rt")
+    back = read_rpc_text(write_rpc_text(cam, d / "r.txt"), width=10, height=10, altitude_range=(-1.0, 1.0))
+    assert same_camera(back, cam)
+    assert same_camera(load_camera(save_camera(cam, d / "r.json")), cam)

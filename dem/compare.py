@@ -208,8 +208,9 @@ class DEMComparison:
 
 
 def _sample_on_grid(ref: DEM, grid) -> np.ndarray:
-    """The reference sampled bilinearly at the centres of ``grid``'s cells, float64."""
-    out = np.empty(grid.shape)
+    """The reference sampled bilinearly at the centres of ``grid``'s cells (float32, like the
+    heights; 1 mm spacing at 10 km), computed in blocks of ~1e6 cells to bound memory."""
+    out = np.empty(grid.shape, dtype=np.float32)
     rows_per = max(1, _CHUNK_ROWS_CELLS // grid.width)
     same = ref.grid == grid
     for r0 in range(0, grid.height, rows_per):
@@ -230,7 +231,7 @@ def dem_comparison(dem, reference, align=None, *, max_align_points: int = MAX_AL
     if a.grid.body.radius != b.grid.body.radius:
         raise DEMError(f"the DEMs are on different bodies (radius {a.grid.body.radius} m vs {b.grid.body.radius} m)")
     ref_on_a = _sample_on_grid(b, a.grid)
-    diff = a.heights.astype(np.float64) - ref_on_a
+    diff = a.heights - ref_on_a
     valid = np.isfinite(diff)
     if not valid.any():
         ea, eb = dem_extent_lonlat(a), dem_extent_lonlat(b)
@@ -256,7 +257,7 @@ def dem_comparison(dem, reference, align=None, *, max_align_points: int = MAX_AL
         else:
             to_body = al.frame.rotation.T @ al.shift
             idx = np.flatnonzero(a.valid_mask)
-            flat = np.full(a.heights.size, np.nan)
+            flat = np.full(a.heights.size, np.nan, dtype=np.float32)
             for s in range(0, idx.size, _CHUNK_ROWS_CELLS):
                 sl = idx[s:s + _CHUNK_ROWS_CELLS]
                 r, c = np.unravel_index(sl, a.shape)
@@ -270,8 +271,8 @@ def dem_comparison(dem, reference, align=None, *, max_align_points: int = MAX_AL
         report["aligned"] = error_stats(aligned)
         report["shift"] = [float(v) for v in alignment.shift]
         report["alignment"] = alignment.to_dict()
-    return DEMComparison(report=report, dem=a, reference=b, difference=diff.astype(np.float32),
-                         aligned_difference=None if aligned is None else aligned.astype(np.float32),
+    return DEMComparison(report=report, dem=a, reference=b, difference=diff.astype(np.float32, copy=False),
+                         aligned_difference=None if aligned is None else aligned.astype(np.float32, copy=False),
                          alignment=alignment)
 
 

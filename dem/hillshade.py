@@ -71,7 +71,8 @@ def hillshade(dem, azimuth: float = 315.0, altitude: float = 45.0, z_factor: flo
         Vertical exaggeration.
 
     A flat cell gets ``sin(altitude)`` (0.7071 at the default 45 degrees); cells facing away
-    from the light get 0.
+    from the light get 0. ``gdaldem hillshade`` writes ``round(1 + 254 shade)`` as bytes (0 is
+    its nodata); away from the edges the two agree to its rounding (tested).
     """
     from .raster import DEM
 

@@ -72,6 +72,16 @@ def test_far_side_site_uses_the_180_family_and_crosses_the_seam():
     assert col[0] > col[1]  # -179.97 lies east of 179.97
 
 
+def test_grid_straddling_its_own_seam_keeps_x_continuous():
+    # a 30110 (central meridian 0) grid forced across +-180: x must run past pi R, not jump back
+    half_turn = math.pi * MOON.radius
+    g = MapGrid(30110, Affine(100.0, 0.0, half_turn - 5000.0, 0.0, -100.0, 5000.0), (100, 100))
+    col, _ = g.lonlat_to_pixel([179.99, -179.99], [0.0, 0.0])
+    assert 0 < col[0] < col[1] < g.width
+    lon, _ = g.lonlat()
+    assert lon[0, 0] > 179.0 and lon[0, -1] < -179.0
+
+
 @pytest.mark.parametrize("lat, code", [(-90.0, 30135), (-75.0, 30135), (60.0, 30130), (88.0, 30130)])
 def test_polar_sites_get_the_iau_polar_stereographic(lat, code):
     g = MapGrid.for_site(45.0, lat, (-1500.0, 1500.0, -1500.0, 1500.0), 30.0)

@@ -65,3 +65,23 @@ def test_bad_light_is_refused():
         hillshade(d, altitude=0.0)
     with pytest.raises(DEMError, match="dem.DEM"):
         hillshade(np.zeros((3, 3)))
+
+
+@pytest.mark.skipif(__import__("shutil").which("gdaldem") is None,
+                    reason="gdaldem not found: install Debian's gdal-bin to compare with GDAL's hillshade")
+def test_agrees_with_gdaldem_hillshade(tmp_path):
+    import subprocess
+
+    import rasterio
+
+    from dem import write_dem
+    from tests.dem.synthetic import site_dem
+
+    d, _ = site_dem(3.6, 26.0, half_m=300.0, posting=10.0)
+    write_dem(d, tmp_path / "dem.tif")
+    subprocess.run(["gdaldem", "hillshade", str(tmp_path / "dem.tif"), str(tmp_path / "hs.tif")],
+                   check=True, capture_output=True, timeout=60)
+    with rasterio.open(tmp_path / "hs.tif") as ds:
+        gdal = ds.read(1).astype(np.float64)
+    ours = 1.0 + 254.0 * hillshade(d)  # gdaldem's byte scale: 1..255, 0 for nodata
+    np.testing.assert_allclose(gdal[1:-1, 1:-1], ours[1:-1, 1:-1], atol=0.51)  # rounding to bytes

@@ -205,7 +205,9 @@ def test_radius_stored_dn_products_become_heights(tmp_path):
     assert "radius" in d.tags["HEIGHT_FROM_RADIUS"]
     # radius values in metres without an offset, and a height product in km
     _write_raw(tmp_path / "rm.tif", np.array([[1737400.0 + 12.5, 1737400.0 - 3.0]]))
-    np.testing.assert_allclose(read_dem(tmp_path / "rm.tif").heights, [[12.5, -3.0]])
+    rm = read_dem(tmp_path / "rm.tif")
+    np.testing.assert_allclose(rm.heights, [[12.5, -3.0]])
+    assert rm.tags["HEIGHT_FROM_RADIUS"].startswith("values are radii")
     _write_raw(tmp_path / "km.tif", np.array([[1.5, -0.25]], dtype=np.float32), units="km")
     np.testing.assert_allclose(read_dem(tmp_path / "km.tif").heights, [[1500.0, -250.0]])
 
@@ -239,6 +241,7 @@ def test_real_usgs_nac_dem_with_its_crs_and_nodata():
 def test_real_lola_global_dem_label_reads_as_height():
     d = read_dem(data_file("altimetry/LDEM_4.LBL"))
     assert d.shape == (720, 1440) and d.grid.wraps_longitude and d.grid.iau_code == 30115
+    assert d.tags["HEIGHT_FROM_RADIUS"].startswith("offset 1737400.0 m is a radius")
     raw = np.fromfile(data_file("altimetry/LDEM_4.IMG"), dtype="<i2").reshape(720, 1440)
     np.testing.assert_array_equal(d.heights, raw.astype(np.float32) * np.float32(0.5))  # HEIGHT = DN * 0.5
     assert d.grid.res[0] == pytest.approx(7580.84, abs=1e-6)

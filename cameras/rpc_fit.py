@@ -131,6 +131,21 @@ def _check_grid(grid, degree):
     return g
 
 
+def _gram(A: np.ndarray) -> np.ndarray:
+    """``A.T @ A`` accumulated over row blocks small enough for OpenBLAS to stay on one thread.
+
+    OpenBLAS threads products of more than 65536 * 4 multiply-adds; for these thin matrices
+    the threads cost far more than they gain on a busy machine (0.8 s instead of 1 ms here).
+    """
+    k = A.shape[1]
+    rows = max(16, (65536 * 4) // max(1, k * k))
+    G = np.zeros((k, k))
+    for s in range(0, A.shape[0], rows):
+        a = A[s:s + rows]
+        G += a.T @ a
+    return G
+
+
 def _solve_axis(M, y, nt, lam_rel, max_iter):
     """Iteratively reweighted, Tikhonov-regularised solve for one image axis.
 
@@ -144,7 +159,7 @@ def _solve_axis(M, y, nt, lam_rel, max_iter):
     for it in range(1, max_iter + 1):
         Aw = A * w[:, None]
         yw = y * w
-        N = Aw.T @ Aw
+        N = _gram(Aw)
         lam = lam_rel * float(np.trace(N)) / N.shape[0]
         reg = np.zeros(N.shape[0])
         reg[nt:] = lam  # only the denominator: at lam -> inf the model becomes a polynomial

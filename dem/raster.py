@@ -500,7 +500,9 @@ def write_dem(dem: DEM, path, tags=None) -> Path:
     """
     if not isinstance(dem, DEM):
         raise DEMError(f"write_dem needs a dem.DEM, got {type(dem).__name__}")
-    merged = dict(dem.tags)
+    # tags inherited from a foreign file (a PDS label, an ISIS cube) may have any name: make them
+    # valid GDAL metadata keys; the caller's own tags are checked strictly
+    merged = {re.sub(r"[^A-Z0-9_.\-]", "_", str(k).upper()): v for k, v in dem.tags.items()}
     merged.pop("PRODUCT", None)
     merged.update({str(k).upper(): v for k, v in (tags or {}).items()})
     merged.setdefault("VERTICAL_REFERENCE", vertical_reference(dem.grid.body))
@@ -608,7 +610,8 @@ def read_dem(path, band: int = 1) -> DEM:
     records either. Nodata becomes NaN. The CRS is the file's; when the file holds an
     ``IAU_2015_CODE`` tag, or its CRS belongs to an IAU_2015 family, and the named CRS gives the
     same coordinates, the named CRS is used (so a polar stereographic GeoTIFF reads back as
-    IAU_2015:30135, not as an unnamed copy).
+    IAU_2015:30135, not as an unnamed copy). The whole band is read into memory (float32 heights
+    plus a float64 working copy).
     """
     values, offset, unit, grid, tags = _read_band(path, band)
     body = grid.body

@@ -257,3 +257,13 @@ def test_round_trip_property(tmp_path_factory, lat, lon, seed):
     back = read_dem(write_dem(DEM(h, g), path))
     np.testing.assert_array_equal(back.heights, h)
     assert back.grid == g
+
+
+def test_foreign_tag_names_are_made_valid_on_rewrite(tmp_path):
+    d = read_dem(data_file("altimetry/LDEM_4.LBL"))
+    d.tags["odd key/with spaces"] = "x"
+    small = DEM(d.heights[:64, :64], d.grid.subgrid((0, 0, 64, 64)), tags=d.tags)
+    back = read_dem(write_dem(small, tmp_path / "lola.tif"))
+    assert back.tags["ODD_KEY_WITH_SPACES"] == "x" and back.tags["PRODUCT_ID"] == '"LDEM_4"'
+    with pytest.raises(DEMError, match="tag name"):
+        write_dem(small, tmp_path / "bad.tif", tags={"bad key": 1})

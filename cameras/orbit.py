@@ -208,7 +208,7 @@ def pointing_orbit(target_xyz, heading_deg: float, roll_deg: float, pitch_deg: f
         raise CameraError(f"orbit radius {a:.1f} m must exceed the target's radius {r_t:.1f} m; raise the altitude")
     b_orb = boresight_in_orbital_frame(roll_deg, pitch_deg)
     cos_eta = float(b_orb[2])
-    sin_eta = math.sqrt(max(0.0, 1.0 - cos_eta * cos_eta))
+    sin_eta = math.hypot(b_orb[0], b_orb[1])  # not sqrt(1 - cos^2): exact for tiny tilts
     disc = r_t * r_t - (a * sin_eta) ** 2
     if disc <= 0.0:
         max_eta = math.degrees(math.asin(r_t / a))
@@ -217,7 +217,7 @@ def pointing_orbit(target_xyz, heading_deg: float, roll_deg: float, pitch_deg: f
             f"the body (horizon at {max_eta:.2f} deg); reduce roll / pitch or the altitude")
     rho = a * cos_eta - math.sqrt(disc)
     gamma = math.atan2(rho * sin_eta, a - rho * cos_eta)
-    psi = math.atan2(b_orb[1], b_orb[0]) if sin_eta > 1e-15 else 0.0
+    psi = math.atan2(b_orb[1], b_orb[0]) if sin_eta > 0.0 else 0.0
 
     lon, lat = _lonlat_of(target, body)
     frame = LocalFrame(lon, lat, 0.0, body)

@@ -662,16 +662,20 @@ class PushbroomCamera(Camera):
         col, row = pix[..., 0], pix[..., 1]
         shape = col.shape
         col, row = col.reshape(-1), row.reshape(-1)
-        t = self.line_time(row)
-        c, r = self._pose(t)
-        c = np.stack(c, axis=-1)
-        r = np.stack([np.stack(row, axis=-1) for row in r], axis=-2)
-        xd, yd = self._focal_of_sample(col)
-        xu = np.broadcast_to(xd, yd.shape)
-        yu = self._undistort_y(yd)
-        look = np.stack([xu, yu, np.full_like(yu, self.focal_length_mm)], axis=-1)
-        look /= np.linalg.norm(look, axis=-1, keepdims=True)
-        dirs = np.einsum("nij,nj->ni", r, look)
+        c = np.empty((col.size, 3))
+        dirs = np.empty((col.size, 3))
+        f = self.focal_length_mm
+        for start in range(0, col.size, _BLOCK):
+            sl = slice(start, start + _BLOCK)
+            cc, r = self._pose(self.line_time(row[sl]))
+            xd, yd = self._focal_of_sample(col[sl])
+            yu = self._undistort_y(yd)
+            xu = np.broadcast_to(xd, yu.shape)
+            inv = 1.0 / np.sqrt(xu * xu + yu * yu + f * f)
+            lx, ly, lz = xu * inv, yu * inv, f * inv
+            for i in range(3):
+                c[sl, i] = cc[i]
+                dirs[sl, i] = r[i][0] * lx + r[i][1] * ly + r[i][2] * lz
         return c.reshape(shape + (3,)), dirs.reshape(shape + (3,))
 
     def rays(self, pix) -> tuple[np.ndarray, np.ndarray]:

@@ -18,8 +18,10 @@ $(STAMP): setup.cfg pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# One BLAS/OpenMP thread per test worker: on a shared 2-core machine threaded thin products
+# ran 10-100x slower (measured in the camera benchmark), and the workers already fill the cores.
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(PYTEST_WORKERS) tests
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q -n $(PYTEST_WORKERS) tests
 
 demo: $(STAMP)
 	$(VENV)/bin/lunar-dem demo --out $(DEMO_OUT) --overwrite

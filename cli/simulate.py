@@ -1,0 +1,75 @@
+"""``lunar-dem simulate``: write a synthetic lunar dataset (images, cameras, LOLA shots, truth)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from .common import UsageError, add_common, emit, prepare_out_dir
+
+log = logging.getLogger("lunar-dem.simulate")
+
+EXAMPLES = """examples:
+  lunar-dem simulate --preset large --out data/large
+  lunar-dem simulate --preset small --out data/small --views 3 --size 64 --seed 7
+  lunar-dem simulate --preset polar --out data/polar --effects cast_shadows,secondary_illumination
+  lunar-dem simulate --spec my_scene.toml --out data/mine --effects ""
+
+effects (simulated only when declared; --effects "" for none, default: the preset's):
+  cast_shadows, secondary_illumination, sensor_noise, psf_blur, attitude_jitter, pointing_bias
+presets:
+  small  5 x 5 m, 0.75 m relief, pinhole views from a hemisphere
+  large  700 x 700 m crater field, 67.4 m relief, orbital pushbroom views 0-30 deg off nadir
+  polar  ~2 km at 89.5 S, a permanently shadowed crater floor, sun <= 1.5 deg, pushbroom views
+"""
+
+
+def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        name,
+        help="write a synthetic lunar dataset with known truth",
+        description=(
+            "Simulate a lunar scene (terrain, albedo, sun, reflectance, sensors and the declared "
+            "effects) and write its dataset directory: scene.json, images/, cameras/, "
+            "altimetry/lola.csv, truth/ (dem.tif, albedo.tif, points.ply, shadow masks) and "
+            "quicklook.png. The same seed gives the same files."
+        ),
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--preset", choices=("small", "large", "polar"), help="a built-in scene")
+    src.add_argument("--spec", metavar="SCENE.toml", help="a scene spec file (TOML or JSON)")
+    p.add_argument("--out", metavar="DIR", required=True, help="dataset directory to create")
+    p.add_argument("--views", type=int, metavar="N", help="number of views (default: the scene's)")
+    p.add_argument("--size", type=int, metavar="PX", help="image width = height in pixels")
+    p.add_argument("--seed", type=int, metavar="S", help="random seed (default: the scene's)")
+    p.add_argument("--effects", metavar="A,B,...",
+                   help='comma-separated effects to simulate, "" for none (default: the scene\'s)')
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out directory")
+    add_common(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from lunar_satnerf.scene import simulate
+    from lunar_satnerf.scene.simulate import resolve_spec
+
+    for key in ("views", "size"):
+        v = getattr(args, key)
+        if v is not None and v <= 0:
+            raise UsageError(f"--{key} must be a positive integer, got {v}")
+    spec = resolve_spec(args.preset if args.preset else args.spec)
+    if args.spec and not str(args.spec).lower().endswith((".toml", ".json")):
+        raise UsageError(f"--spec {args.spec}: give a .toml or .json scene spec")
+    out = prepare_out_dir(args.out, args.overwrite)
+    overrides = {k: getattr(args, k) for k in ("views", "size", "seed", "effects") if getattr(args, k) is not None}
+    path = simulate(spec, out, **overrides)
+    from lunar_satnerf.dataset import load_dataset
+
+    ds = load_dataset(path)
+    result = {"out": str(path), "images": len(ds.images), "effects": ds.effects, "effect_seconds": ds.effect_seconds,
+              "gsd_m": ds.gsd_m, "altitude_range": list(ds.altitude_range)}
+    emit(args, result, f"wrote {len(ds.images)} views to {path} (effects: {', '.join(ds.effects) or 'none'})")
+    return 0

@@ -1,0 +1,64 @@
+"""The synthetic lunar scene simulator: terrain, sun, photometry, sensors, declared effects.
+
+``simulate(spec_or_preset, out_dir, **overrides) -> Path`` writes a dataset directory
+(DESIGN.md); ``load_spec(path)`` reads a TOML / JSON scene spec; :class:`SceneSpec` and its parts
+are the dataclass specs; ``preset(name)`` gives the ``small``, ``large`` and ``polar`` scenes.
+
+>>> from lunar_satnerf.scene import preset
+>>> preset("small").extent_m
+(5.0, 5.0)
+
+Public names are imported on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "simulate": "simulate",
+    "resolve_spec": "simulate",
+    "load_spec": "spec",
+    "spec_from_dict": "spec",
+    "spec_to_dict": "spec",
+    "with_overrides": "spec",
+    "EFFECTS": "spec",
+    "SENSORS": "spec",
+    "SceneSpec": "spec",
+    "SiteSpec": "spec",
+    "TerrainSpec": "spec",
+    "RoughnessSpec": "spec",
+    "CraterPopulationSpec": "spec",
+    "FeatureSpec": "spec",
+    "AlbedoSpec": "spec",
+    "ReflectanceSpec": "spec",
+    "SunSpec": "spec",
+    "ViewSpec": "spec",
+    "ViewsSpec": "spec",
+    "ShadowSpec": "spec",
+    "ScatteringSpec": "spec",
+    "NoiseSpec": "spec",
+    "PsfSpec": "spec",
+    "JitterSpec": "spec",
+    "PointingBiasSpec": "spec",
+    "AltimetrySpec": "spec",
+    "OutputSpec": "spec",
+    "preset": "presets",
+    "PRESETS": "presets",
+    "HeightField": "terrain",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'lunar_satnerf.scene' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

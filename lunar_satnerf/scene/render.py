@@ -1,0 +1,125 @@
+"""Rendering a view: rays, exact terrain hits, photometry, shadows and scattered light.
+
+For every pixel centre the camera's ray (body-fixed, float64) is moved into the scene frame
+(``LocalFrame.to_local`` / ``dirs_to_local``, float64) and intersected exactly with the terrain
+(:func:`.raytrace.intersect`). At the hit ``P`` with true normal ``n``, Sun ``s`` and view
+direction ``v = -d``:
+
+    ``I/F = A(P) [ R(mu0, mu, alpha) V(P) + R(1, 1, 0) E(P) ]``
+
+with ``A`` the albedo map, ``R`` the scene's reflectance model (:mod:`lunar_satnerf.photometry`),
+``V`` the visible fraction of the solar disc (``cast_shadows``; 1 otherwise) and ``E`` the
+once-scattered irradiance (``secondary_illumination``; 0 otherwise). A pixel whose ray misses
+the terrain (beyond the simulated grid) is 0.
+
+The per-view shadow mask is 1 where the hit point receives less than half of the solar disc
+(cast shadow) or faces away from the Sun (``mu0 <= 0``, attached shadow), else 0.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..photometry import photometric_angles, reflectance
+from . import scattering as _scattering
+from . import shadows as _shadows
+from .raytrace import intersect
+
+__all__ = ["SceneModel", "RenderResult", "render_view"]
+
+
+@dataclass
+class SceneModel:
+    """Everything a view is rendered from (built once per scene)."""
+
+    hf: object
+    albedo: object
+    frame: object
+    model: str
+    params: dict
+    solar_disc_deg: float = 0.53
+    caster: object = None          # shadows.ShadowCaster when cast_shadows is declared
+    form_factors: object = None    # scattering.FormFactors when secondary_illumination is declared
+    timings: dict = field(default_factory=dict)
+
+    def add_time(self, effect: str, seconds: float) -> None:
+        self.timings[effect] = self.timings.get(effect, 0.0) + float(seconds)
+
+    @property
+    def normal_albedo(self) -> float:
+        """``R(1, 1, 0)`` of the model: the response to diffuse light (1 except Hapke)."""
+        return float(reflectance(self.model, 1.0, 1.0, 0.0, **self.params))
+
+
+@dataclass
+class RenderResult:
+    """A rendered view: I/F image, shadow mask, the hit mask and the hit points (local)."""
+
+    i_over_f: np.ndarray
+    shadow_mask: np.ndarray
+    hit: np.ndarray
+    visible_fraction: np.ndarray
+
+
+def render_view(scene: SceneModel, camera, sun_body) -> RenderResult:
+    """Render ``camera``'s image of the scene under the Sun direction ``sun_body`` (body-fixed)."""
+    w, h = camera.width, camera.height
+    pix = camera.pixel_grid().reshape(-1, 2)
+    o_b, d_b = camera.rays(pix)
+    o = scene.frame.to_local(o_b)
+    d = scene.frame.dirs_to_local(d_b)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    t, hit = intersect(scene.hf, o, d)
+    p = o[hit] + t[hit, None] * d[hit]
+    normals = scene.hf.normals(p)
+    s = scene.frame.dirs_to_local(np.asarray(sun_body, dtype=np.float64))
+    s = s / np.linalg.norm(s)
+    mu0, mu, alpha = photometric_angles(normals, s[None, :], -d[hit])
+    r = reflectance(scene.model, mu0, mu, alpha, **scene.params)
+    vis = np.ones(p.shape[0])
+    if scene.caster is not None:
+        t0 = time.perf_counter()
+        vis = scene.caster.visibility(p, s, scene.solar_disc_deg, normals=normals)
+        scene.add_time("cast_shadows", time.perf_counter() - t0)
+    radiance = r * vis
+    if scene.form_factors is not None:
+        t0 = time.perf_counter()
+        ff = scene.form_factors
+        vis_fn = None
+        if scene.caster is not None:
+            def vis_fn(pts, nrm):
+                return scene.caster.visibility(pts, s, scene.solar_disc_deg, normals=nrm)
+        e_grid = ff.irradiance(s, scene.model, scene.params, vis_fn)
+        radiance = radiance + scene.normal_albedo * ff.sample(e_grid, p[:, 0], p[:, 1])
+        scene.add_time("secondary_illumination", time.perf_counter() - t0)
+    img = np.zeros(w * h)
+    img[hit] = scene.albedo(p[:, 0], p[:, 1]) * radiance
+    mask = np.zeros(w * h, dtype=np.uint8)
+    mask[hit] = ((vis < 0.5) | (mu0 <= 0.0)).astype(np.uint8)
+    vfull = np.zeros(w * h)
+    vfull[hit] = vis
+    return RenderResult(img.reshape(h, w), mask.reshape(h, w), hit.reshape(h, w), vfull.reshape(h, w))
+
+
+def build_effects(scene: SceneModel, spec, bounds=None) -> None:
+    """Precompute the declared terrain effects (shadow lookups, form factors), timed.
+
+    ``bounds`` (the scene's local box) limits the scattering patches to it plus a quarter of its
+    width on each side."""
+    if spec.has("cast_shadows"):
+        t0 = time.perf_counter()
+        scene.caster = _shadows.ShadowCaster(scene.hf)
+        scene.add_time("cast_shadows", time.perf_counter() - t0)
+    if spec.has("secondary_illumination"):
+        t0 = time.perf_counter()
+        region = None
+        if bounds is not None:
+            e0, e1, n0, n1 = bounds
+            m = 0.25 * max(e1 - e0, n1 - n0)
+            region = (e0 - m, e1 + m, n0 - m, n1 + m)
+        scene.form_factors = _scattering.FormFactors(scene.hf, scene.albedo, spec.scattering.patches,
+                                                     spec.scattering.azimuths, region=region)
+        scene.add_time("secondary_illumination", time.perf_counter() - t0)

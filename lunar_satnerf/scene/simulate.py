@@ -1,0 +1,371 @@
+"""Simulate a scene spec into a dataset directory (DESIGN.md, docs/formats.md).
+
+``simulate(spec_or_preset, out_dir, **overrides) -> Path`` writes::
+
+    OUT/scene.json               manifest (lunar_satnerf.dataset.write_manifest)
+    OUT/images/view_000.tif      uint16 DN (sensor_noise) or float32 I/F
+    OUT/cameras/view_000.json    delivered camera (RPC views: view_000_rpc.txt)
+    OUT/cameras/view_000_true.json   the rendering camera, where it differs (bias, jitter, RPC)
+    OUT/altimetry/lola.csv       LOLA-like shots, PDS ODE RDR CSV columns (Pt_Radius in km)
+    OUT/truth/dem.tif            heights above the sphere on dem.MapGrid.for_site (lunar CRS)
+    OUT/truth/albedo.tif         albedo on the same grid
+    OUT/truth/points.ply         surface points and normals, body-fixed metres
+    OUT/truth/shadow_view_000.tif    per-view shadow mask (uint8: 1 in shadow)
+    OUT/quicklook.png            the views and the truth hillshade
+
+Steps, in order: views' geometry (seeded), a footprint-derived terrain margin, the terrain
+(:mod:`.terrain`), its normalisation on the truth DEM grid (exact relief and mean height), the
+albedo, the cameras, the declared effects' precomputations, each view's rendering and detector,
+then the truth products. Every random draw comes from its own stream
+``default_rng([seed, stream, view])``, so the same seed gives the same pixels, cameras and shots,
+and changing the number of views does not change the terrain.
+
+The output is assembled in a temporary folder beside ``out_dir`` and renamed at the end: a failed
+run leaves nothing behind. ``effect_seconds`` (wall time per simulated effect) is the one part
+of ``scene.json`` that differs between identical runs.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DatasetError, SceneSpecError
+from . import noise as _noise
+from . import psf as _psf
+from . import sensors as _sensors
+from .spec import EFFECTS, SceneSpec, load_spec, spec_from_dict, spec_to_dict, with_overrides
+
+__all__ = ["simulate", "resolve_spec", "build_scene", "BuiltScene", "dem_heights", "normalise_terrain"]
+
+log = logging.getLogger("lunar_satnerf.scene")
+
+# random streams
+_TERRAIN, _CRATERS, _ALBEDO, _VIEWS, _JITTER, _BIAS, _NOISE, _LOLA = range(1, 9)
+
+
+def _rng(seed: int, *key: int) -> np.random.Generator:
+    return np.random.default_rng([seed, *key])
+
+
+def resolve_spec(spec_or_preset) -> SceneSpec:
+    """A :class:`SceneSpec` from a spec, a preset name, a dict or a ``.toml`` / ``.json`` path."""
+    from .presets import PRESETS, preset
+
+    if isinstance(spec_or_preset, SceneSpec):
+        return spec_or_preset
+    if isinstance(spec_or_preset, dict):
+        return spec_from_dict(spec_or_preset)
+    if isinstance(spec_or_preset, str) and spec_or_preset in PRESETS:
+        return preset(spec_or_preset)
+    if isinstance(spec_or_preset, (str, Path)) and Path(spec_or_preset).suffix.lower() in (".toml", ".json"):
+        return load_spec(spec_or_preset)
+    raise SceneSpecError(f"cannot make a scene spec from {spec_or_preset!r}; give a preset "
+                         f"({', '.join(PRESETS)}), a SceneSpec, a dict or a .toml / .json file")
+
+
+# ---- terrain on the truth grid ----------------------------------------------------------------
+
+def dem_heights(hf, frame, grid, iterations: int = 3) -> np.ndarray:
+    """Terrain heights at the cell centres of a :class:`dem.MapGrid`.
+
+    A cell at ``(lon, lat)`` holds ``h(e, n)`` of the surface point there; ``(e, n)`` of that
+    point depends (weakly, through the sphere's curvature) on ``h``, so ``h`` and ``(e, n)`` are
+    iterated from ``h = 0`` (two iterations converge to ~1e-9 m; three are done).
+    """
+    lon, lat = grid.lonlat()
+    h = np.zeros(lon.shape)
+    for _ in range(iterations):
+        enu = frame.lonlat_to_local(lon, lat, h)
+        h = hf.height(enu[..., 0], enu[..., 1])
+    return h
+
+
+def normalise_terrain(hf, frame, grid, relief_m, mean_height_m: float, iterations: int = 6):
+    """Scale and shift ``hf`` so its truth-DEM heights have relief ``relief_m`` (max - min;
+    ``None`` keeps it) and mean ``mean_height_m``. Iterated because moving heights moves the
+    surface points of the cells; converges to ~1e-12 m."""
+    for _ in range(iterations):
+        h = dem_heights(hf, frame, grid)
+        scale = 1.0 if relief_m is None else relief_m / float(h.max() - h.min())
+        offset = mean_height_m - scale * float(h.mean())
+        if abs(scale - 1.0) < 1e-13 and abs(offset) < 1e-10:
+            break
+        hf = hf.scaled(scale, offset)
+    return hf
+
+
+def _relief_estimate(spec: SceneSpec) -> float:
+    t = spec.terrain
+    if t.relief_m is not None:
+        return t.relief_m
+    sizes = [f.diameter_m * f.depth_ratio for f in t.features]
+    if t.craters.count:
+        sizes.append(t.craters.d_max_m * t.craters.depth_ratio)
+    return max(sizes + [0.0]) * 1.3 + 6.0 * t.roughness.rms_m
+
+
+def _auto_margin(spec: SceneSpec, frame, views, bounds) -> float:
+    """Terrain margin (m) so every view's footprint lies on simulated terrain."""
+    t = spec.terrain
+    if t.margin_m is not None:
+        return t.margin_m
+    relief = _relief_estimate(spec)
+    heights = (t.mean_height_m - relief, t.mean_height_m + relief)
+    e0, e1, n0, n1 = bounds
+    need = 0.1 * max(spec.extent_m)
+    for v in views:
+        cam = _sensors.build_camera(spec, frame, v, t.mean_height_m)
+        fp = _sensors.footprint_local(cam, frame, heights)
+        if fp.size:
+            beyond = max(float(np.max(e0 - fp[:, 0])), float(np.max(fp[:, 0] - e1)),
+                         float(np.max(n0 - fp[:, 1])), float(np.max(fp[:, 1] - n1)))
+            need = max(need, beyond)
+    cap = 3.0 * max(spec.extent_m)
+    if need > cap:
+        log.warning("views see up to %.0f m beyond the scene; terrain simulated only %.0f m beyond "
+                    "(pixels past it render black)", need, cap)
+    return min(need, cap) + 8.0 * spec.resolution
+
+
+@dataclass
+class BuiltScene:
+    """The simulated world before any view is rendered (see :func:`build_scene`)."""
+
+    spec: SceneSpec
+    frame: object
+    bounds: tuple
+    margin: float
+    hf: object
+    craters: list
+    albedo: object
+    grid: object
+    posting: float
+    alt_range: list
+    views: list
+    scene: object
+
+
+def build_scene(spec: SceneSpec) -> BuiltScene:
+    """Terrain (normalised on the truth grid), albedo and view geometry of a spec.
+
+    The declared effects' precomputations are not made here (see
+    :func:`.render.build_effects`); cameras are made by :func:`simulate`.
+    """
+    from cameras import LocalFrame, MOON
+    from dem import MapGrid
+
+    from .albedo import build_albedo
+    from .render import SceneModel
+    from .terrain import build_terrain
+
+    seed = spec.seed
+    frame = LocalFrame(spec.site.lon, spec.site.lat, 0.0, MOON)
+    ew, nw = spec.extent_m
+    bounds = (-0.5 * ew, 0.5 * ew, -0.5 * nw, 0.5 * nw)
+    views = _sensors.view_geometry(spec, _rng(seed, _VIEWS))
+    margin = _auto_margin(spec, frame, views, bounds)
+    hf, craters = build_terrain(spec.terrain, spec.extent_m, margin, _rng(seed, _CRATERS), _rng(seed, _TERRAIN), MOON,
+                                spec.resolution)
+    posting = spec.output.dem_posting_m or spec.resolution
+    grid = MapGrid.for_site(frame.lon, frame.lat, bounds, posting, body=MOON)
+    hf = normalise_terrain(hf, frame, grid, spec.terrain.relief_m, spec.terrain.mean_height_m)
+    mean_albedo = spec.albedo.mean if spec.albedo.mean is not None else (1.0 if spec.reflectance.model == "hapke" else 0.12)
+    albedo = build_albedo(spec.albedo, mean_albedo, hf.shape, hf.east0, hf.north0, hf.spacing, craters,
+                          max(spec.extent_m), _rng(seed, _ALBEDO))
+    relief = hf.h_max - hf.h_min
+    pad = max(0.05 * relief, 2.0 * spec.resolution)
+    alt_range = [hf.h_min - pad, hf.h_max + pad]
+    scene = SceneModel(hf, albedo, frame, spec.reflectance.model, spec.reflectance.params(),
+                       spec.shadows.solar_disc_deg)
+    return BuiltScene(spec, frame, bounds, margin, hf, craters, albedo, grid, posting, alt_range, views, scene)
+
+
+# ---- main ---------------------------------------------------------------------------------------
+
+def simulate(spec_or_preset, out_dir, *, overwrite: bool = False, **overrides) -> Path:
+    """Simulate a scene and write its dataset directory; returns the directory.
+
+    Parameters
+    ----------
+    spec_or_preset:
+        A :class:`~.spec.SceneSpec`, a preset name (``"small"``, ``"large"``, ``"polar"``), a
+        spec dict or a ``.toml`` / ``.json`` spec file.
+    out_dir:
+        The dataset directory to create. An existing non-empty one is refused unless
+        ``overwrite``.
+    overrides:
+        ``views``, ``size``, ``seed``, ``effects`` and any ``a__b`` field path (see
+        :func:`~.spec.with_overrides`), e.g. ``simulate("large", out, views=3, size=48)``.
+
+    Raises
+    ------
+    SceneSpecError
+        An invalid spec or override (the message names the key), or a view that does not see
+        the scene.
+    DatasetError
+        ``out_dir`` exists (without ``overwrite``).
+    """
+    spec = resolve_spec(spec_or_preset)
+    if overrides:
+        spec = with_overrides(spec, **overrides)
+    out = Path(out_dir)
+    if out.exists():
+        if out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        elif not overwrite:
+            raise DatasetError(f"output directory {out} exists; pass overwrite=True (--overwrite) or choose another")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        _simulate_into(spec, tmp)
+        if out.exists():
+            shutil.rmtree(out) if out.is_dir() else out.unlink()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _simulate_into(spec: SceneSpec, root: Path) -> None:
+    from cameras import save_camera
+    from dem import DEM, write_dem, write_raster
+    from dem.altimetry import write_lola_csv
+    from dem.hillshade import hillshade
+    from dem.pointcloud import write_ply
+
+    from .. import __version__
+    from ..dataset import write_manifest
+    from ..imageio import write_image
+    from .lola import simulate_altimetry
+    from .quicklook import write_quicklook
+    from .render import build_effects, render_view
+
+    seed = spec.seed
+    for sub in ("images", "cameras", "altimetry", "truth"):
+        (root / sub).mkdir()
+    built = build_scene(spec)
+    frame, hf, albedo, views, grid, scene = built.frame, built.hf, built.albedo, built.views, built.grid, built.scene
+    bounds, margin, alt_range, posting = built.bounds, built.margin, built.alt_range, built.posting
+    ew, nw = spec.extent_m
+    build_effects(scene, spec, bounds)
+
+    # cameras
+    for v in views:
+        v.sun_body = frame.direction(v.sun_azimuth_deg, v.sun_elevation_deg)
+        target_h = float(hf.height(v.target_east_m, v.target_north_m))
+        nominal = _sensors.build_camera(spec, frame, v, target_h)
+        _sensors.check_sees_scene(nominal, frame, bounds, spec.terrain.mean_height_m, v)
+        camera = nominal
+        if spec.has("attitude_jitter"):
+            t0 = time.perf_counter()
+            v.jitter = _sensors.jitter_terms(spec, v, _rng(seed, _JITTER, v.index))
+            camera = _sensors.build_camera(spec, frame, v, target_h, jitter=v.jitter)
+            scene.add_time("attitude_jitter", time.perf_counter() - t0)
+        delivered = nominal
+        if spec.has("pointing_bias"):
+            t0 = time.perf_counter()
+            delivered = _sensors.bias_camera(spec, nominal, v, _rng(seed, _BIAS, v.index))
+            scene.add_time("pointing_bias", time.perf_counter() - t0)
+        if spec.views.sensor == "rpc":
+            delivered = _sensors.fit_rpc_camera(spec, delivered, frame, bounds, tuple(alt_range), v)
+        v.camera, v.delivered = camera, delivered
+
+    # render
+    images_entries, masks, previews = [], [], []
+    for v in views:
+        res = render_view(scene, v.camera, v.sun_body)
+        img = res.i_over_f
+        if spec.has("psf_blur"):
+            t0 = time.perf_counter()
+            img = _psf.apply_psf(img, spec.psf.sigma_px)
+            scene.add_time("psf_blur", time.perf_counter() - t0)
+        entry = {"name": v.name, "image": f"images/{v.name}.tif", "sun_direction": v.sun_body,
+                 "sun_elevation_deg": v.sun_elevation_deg, "sun_azimuth_deg": v.sun_azimuth_deg,
+                 "time": v.time_iso, "split": v.split, "sensor": spec.views.sensor}
+        if spec.has("sensor_noise"):
+            t0 = time.perf_counter()
+            shadowed = (res.shadow_mask > 0) & res.hit
+            exposure = _noise.choose_exposure(spec.noise, v.exposure, img, shadowed)
+            dn, scale, offset = _noise.apply_sensor_noise(spec.noise, img, exposure, _rng(seed, _NOISE, v.index))
+            scene.add_time("sensor_noise", time.perf_counter() - t0)
+            write_image(root / entry["image"], dn)
+            entry.update(units="DN", radiometric_scale=scale, radiometric_offset=offset, exposure_s=exposure)
+            previews.append(dn.astype(np.float64) * scale + offset)
+        else:
+            write_image(root / entry["image"], img.astype(np.float32))
+            entry.update(units="I/F")
+            previews.append(img)
+        if spec.views.sensor == "rpc":
+            entry["camera"] = f"cameras/{v.name}_rpc.txt"
+        else:
+            entry["camera"] = f"cameras/{v.name}.json"
+        save_camera(v.delivered, root / entry["camera"])
+        if v.delivered is not v.camera:
+            entry["true_camera"] = f"cameras/{v.name}_true.json"
+            save_camera(v.camera, root / entry["true_camera"])
+        mask_rel = f"truth/shadow_{v.name}.tif"
+        write_image(root / mask_rel, res.shadow_mask)
+        entry["shadow_mask"] = mask_rel
+        masks.append(mask_rel)
+        images_entries.append(entry)
+        log.info("rendered %s (%s, emission %.1f deg, sun %.1f deg)", v.name, spec.views.sensor,
+                 v.emission_deg, v.sun_elevation_deg)
+
+    # truth
+    tags = {"SCENE": spec.name, "SEED": str(seed), "GENERATOR": f"lunar-satnerf {__version__} simulate"}
+    h_dem = dem_heights(hf, frame, grid)
+    dem = DEM(h_dem, grid, tags=tags)
+    write_dem(dem, root / "truth" / "dem.tif")
+    lon, lat = grid.lonlat()
+    enu = frame.lonlat_to_local(lon, lat, h_dem)
+    write_raster(root / "truth" / "albedo.tif", albedo(enu[..., 0], enu[..., 1]).astype(np.float32), grid,
+                 kind="albedo", units="1", tags=tags)
+    spacing = spec.output.points_spacing_m or 2.0 * posting
+    ne, nn = max(2, int(round(ew / spacing)) + 1), max(2, int(round(nw / spacing)) + 1)
+    pe, pn = np.meshgrid(np.linspace(bounds[0], bounds[1], ne), np.linspace(bounds[2], bounds[3], nn))
+    pts = hf.surface_points(pe.ravel(), pn.ravel())
+    write_ply(root / "truth" / "points.ply", frame.to_body(pts), frame.dirs_to_body(hf.normals(pts)),
+              comment=f"lunar-satnerf truth surface of scene {spec.name}, seed {seed}, body-fixed metres")
+    altimetry = []
+    if spec.altimetry.enabled:
+        shots = simulate_altimetry(spec.altimetry, hf, frame, bounds, _rng(seed, _LOLA))
+        if len(shots):
+            write_lola_csv(root / "altimetry" / "lola.csv", shots)
+            altimetry.append("altimetry/lola.csv")
+    if spec.output.quicklook:
+        shade = hillshade(dem)
+        write_quicklook(root / "quicklook.png", previews, np.nan_to_num(shade, nan=0.0))
+
+    effects = [e for e in EFFECTS if spec.has(e)]
+    gsd = float(np.mean([v.gsd_m for v in views]))
+    manifest = {
+        "body": "moon",
+        "site": {"lon": frame.lon, "lat": frame.lat},
+        "bounds": {"east": [bounds[0], bounds[1]], "north": [bounds[2], bounds[3]]},
+        "altitude_range": alt_range,
+        "gsd_m": gsd,
+        "effects": effects,
+        "effect_seconds": {e: round(scene.timings.get(e, 0.0), 6) for e in effects},
+        "reflectance": spec.reflectance.model,
+        "images": images_entries,
+        "altimetry": altimetry,
+        "truth": {"dem": "truth/dem.tif", "albedo": "truth/albedo.tif", "points": "truth/points.ply",
+                  "shadow_masks": masks, "spec": spec_to_dict(spec)},
+        "generator": {"software": "lunar-satnerf", "version": __version__, "command": "simulate",
+                      "scene": spec.name, "seed": seed, "terrain_margin_m": margin,
+                      "relief_m": float(h_dem.max() - h_dem.min()),
+                      "rpc_fit": {v.name: v.rpc_report for v in views if v.rpc_report is not None} or None},
+    }
+    write_manifest(root, manifest)

@@ -15,6 +15,7 @@ from .common import setup_logging, user_error_types
 
 #: subcommand name -> module in this package; each module has ``add_parser`` and ``run``
 SUBCOMMANDS = {
+    "simulate": "simulate",
     "compare": "compare",
     "fit-rpc": "fit_rpc",
 }

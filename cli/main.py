@@ -18,6 +18,7 @@ SUBCOMMANDS = {
     "simulate": "simulate",
     "compare": "compare",
     "fit-rpc": "fit_rpc",
+    "bundle-adjust": "bundle_adjust",
 }
 
 EPILOG = """examples:

@@ -1,0 +1,887 @@
+"""Bundle adjustment: sparse Levenberg-Marquardt with the points eliminated by Schur complement.
+
+The unknowns are a correction ``p_j`` per camera (:mod:`cameras.corrections`: rotation and
+centre for a pinhole, position / attitude offsets and drifts for a pushbroom, an image affine
+for an RPC) and the body-fixed position ``X_i`` of every tie point. The cost is
+
+.. math::
+
+    F = \\sum_k \\frac{s^2}{\\sigma_0^2}\\,\\rho\\!\\left(\\frac{\\lVert r_k \\rVert^2}{s^2}\\right)
+        + \\sum_{j,a} \\left(\\frac{p_{ja}}{\\sigma_{ja}}\\right)^2
+        + \\sum_{\\text{GCP}} \\left\\lVert \\frac{X_i - X_i^{gcp}}{\\sigma_i} \\right\\rVert^2
+        + \\sum_{\\text{heights}} \\left(\\frac{h(X_i) - h_i}{\\sigma_i}\\right)^2,
+
+with ``r_k = project_j(p_j, X_i) - pix_k`` the reprojection error of observation ``k`` in
+pixels, ``sigma_0 = loss_scale_px`` the pixel noise scale, ``rho`` a robust loss (Cauchy by
+default) and ``s`` a robust scale that starts wide and shrinks to ``sigma_0`` (graduated
+non-convexity, so a 50 px pointing error is not mistaken for a set of outliers). The second
+term is the soft prior on the size of each correction (the stated pointing / position
+uncertainty; by default ``prior_sigma_px`` pixels of image motion per parameter), the last two
+anchor the block absolutely (ground control points; heights of tie points from a reference
+DEM or LOLA shots).
+
+Each iteration solves the damped, iteratively reweighted normal equations
+
+.. math::
+
+    \\begin{pmatrix} U + \\lambda D_U & W \\\\ W^T & V + \\lambda D_V \\end{pmatrix}
+    \\begin{pmatrix} \\delta c \\\\ \\delta x \\end{pmatrix} = -\\begin{pmatrix} g_c \\\\ g_x \\end{pmatrix}
+
+where ``V`` is block diagonal (3 x 3 per point). Eliminating the points gives the reduced
+camera system ``(U - W V^{-1} W^T) \\delta c = -g_c + W V^{-1} g_x`` (Triggs et al. 2000,
+*Bundle adjustment - a modern synthesis*, section 6.1; Lourakis & Argyros 2009, *SBA*), of
+size ``cameras x parameters``, assembled with ``scipy.sparse`` as ``U - Y Y^T`` with
+``Y = W L^{-T}`` and ``V = L L^T``. Damping is Marquardt's (``D = diag``), updated by the gain
+ratio as in Madsen, Nielsen & Tingleff (2004), *Methods for non-linear least squares
+problems*, section 3.2. Camera parameters are scaled so one unit moves the image by about one
+pixel (root mean square over the camera's observations), which makes the iteration, the
+priors and the stopping tests independent of the units of the inputs.
+
+Outliers are then removed iteratively: an observation whose residual exceeds
+``outlier_threshold_px`` (by default ``outlier_sigmas`` robust standard deviations) is marked,
+points left with fewer than two observations are dropped, a camera left with fewer than
+``min_observations`` (default ``2 x`` its parameter count) is reset to what it was and held,
+and the adjustment is repeated until the inlier set stops changing.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+from .base import Camera
+from .corrections import Correction, default_correction
+from .errors import CameraError, ShapeError
+from .frames import xyz_to_lonlat
+from .triangulation import check_observations, project_observations, sum_by_index, triangulate
+
+__all__ = ["bundle_adjust", "BundleResult", "GroundControl", "HeightPrior", "LOSSES"]
+
+log = logging.getLogger(__name__)
+
+#: robust losses rho(z) and their derivatives rho'(z), z = |r|^2 / s^2 (scipy's definitions)
+LOSSES = {
+    "linear": (lambda z: z, lambda z: np.ones_like(z)),
+    "huber": (lambda z: np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0),
+              lambda z: np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))),
+    "soft_l1": (lambda z: 2.0 * (np.sqrt(1.0 + z) - 1.0), lambda z: 1.0 / np.sqrt(1.0 + z)),
+    "cauchy": (np.log1p, lambda z: 1.0 / (1.0 + z)),
+}
+
+#: median of |r| for a 2-D isotropic Gaussian of unit standard deviation: sqrt(2 ln 2)
+_RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
+#: the damping of the final, essentially undamped Gauss-Newton steps
+_LAMBDA_POLISH = 1e-12
+#: above this many camera parameters the reduced system is solved as a sparse matrix
+_DENSE_LIMIT = 2500
+
+
+@dataclass
+class GroundControl:
+    """Ground control points: tie points whose body-fixed position is known.
+
+    Attributes
+    ----------
+    point_index : (K,) int
+        Which points of the adjustment (``pt_idx`` values) are controlled.
+    xyz : (K, 3) float
+        Their known body-fixed positions, metres.
+    sigma_m : float, (K,) or (K, 3)
+        Standard deviation of each known position, metres (isotropic or per axis).
+    """
+
+    point_index: np.ndarray
+    xyz: np.ndarray
+    sigma_m: object = 1.0
+
+
+@dataclass
+class HeightPrior:
+    """Heights of tie points above the body's reference surface, e.g. from a DEM or LOLA.
+
+    Attributes
+    ----------
+    point_index : (K,) int
+        Which points are anchored.
+    height_m : (K,) float
+        Height above the reference sphere / ellipsoid, metres.
+    sigma_m : float or (K,)
+        Standard deviation of each height, metres.
+    """
+
+    point_index: np.ndarray
+    height_m: np.ndarray
+    sigma_m: object = 1.0
+
+
+@dataclass
+class BundleResult:
+    """What :func:`bundle_adjust` returns.
+
+    Attributes
+    ----------
+    cameras : list of Camera
+        The corrected cameras (the input object itself for a camera held fixed or left
+        unadjusted), each of a standard kind that :func:`cameras.save_camera` writes.
+    points : (M, 3) float64
+        Adjusted body-fixed points, metres; NaN where a point lost its observations.
+    point_valid : (M,) bool
+        Points with at least two inlier observations.
+    inliers : (N,) bool
+        Observations kept by the outlier rejection.
+    rms_before, rms_after, median_before, median_after, max_before, max_after : float
+        Reprojection error norms in pixels over the inliers, with the input cameras and the
+        initial points, and after adjustment.
+    residuals_before, residuals_after : (N, 2) float
+        ``project - pix`` per observation (NaN where a point or camera was dropped).
+    per_camera : list of dict
+        For each camera: ``index``, ``kind``, ``n_observations``, ``n_inliers``, ``adjusted``,
+        ``status`` (``"adjusted"``, ``"fixed"``, ``"no observations"``,
+        ``"too few inliers"``), ``rms_before``/``rms_after``/``median_after``/``max_after`` (px)
+        and the correction's parameters.
+    params : list of (P_j,) float
+        Correction parameters per camera (:attr:`corrections` gives their names and units).
+    corrections : list of Correction
+    converged : bool
+        The last Levenberg-Marquardt run met its tolerance (rather than the iteration limit).
+    message : str
+    iterations : int
+        Levenberg-Marquardt iterations over all stages.
+    seconds : float
+        Wall time of the whole adjustment, triangulation included.
+    history : list of dict
+        One entry per iteration: ``iteration``, ``seconds`` (since the start), ``rms_px`` (over
+        the observations in use), ``cost``, ``lambda``, ``stage``.
+    outlier_rounds : int
+    loss, loss_scale_px : the robust loss used.
+    """
+
+    cameras: list
+    points: np.ndarray
+    point_valid: np.ndarray
+    inliers: np.ndarray
+    rms_before: float
+    rms_after: float
+    median_before: float
+    median_after: float
+    max_before: float
+    max_after: float
+    residuals_before: np.ndarray
+    residuals_after: np.ndarray
+    per_camera: list
+    params: list
+    corrections: list
+    converged: bool
+    message: str
+    iterations: int
+    seconds: float
+    history: list = field(default_factory=list)
+    outlier_rounds: int = 0
+    loss: str = "cauchy"
+    loss_scale_px: float = 1.0
+
+    @property
+    def n_observations(self) -> int:
+        return int(self.inliers.size)
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+    def to_dict(self) -> dict:
+        """A JSON-serialisable summary (no per-observation arrays)."""
+        return {
+            "converged": bool(self.converged),
+            "message": self.message,
+            "n_observations": self.n_observations,
+            "n_inliers": self.n_inliers,
+            "n_points": int(self.point_valid.size),
+            "n_points_valid": int(self.point_valid.sum()),
+            "rms_before_px": self.rms_before,
+            "rms_after_px": self.rms_after,
+            "median_before_px": self.median_before,
+            "median_after_px": self.median_after,
+            "max_before_px": self.max_before,
+            "max_after_px": self.max_after,
+            "iterations": self.iterations,
+            "outlier_rounds": self.outlier_rounds,
+            "seconds": self.seconds,
+            "loss": self.loss,
+            "loss_scale_px": self.loss_scale_px,
+            "cameras": self.per_camera,
+            "history": self.history,
+        }
+
+
+# ---- helpers --------------------------------------------------------------------------------
+
+
+def _norm_stats(res: np.ndarray, mask: np.ndarray):
+    e = np.linalg.norm(res[mask], axis=1) if np.any(mask) else np.zeros(0)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    return float(np.sqrt(np.mean(e * e))), float(np.median(e)), float(np.max(e))
+
+
+def _robust_sigma(res: np.ndarray) -> float:
+    """Per-axis standard deviation from the median residual norm (Rayleigh median)."""
+    e = np.linalg.norm(res, axis=1)
+    e = e[np.isfinite(e)]
+    return float(np.median(e) / _RAYLEIGH_MEDIAN) if e.size else float("nan")
+
+
+def _surface_normals(xyz: np.ndarray, body):
+    """Height above ``body`` and its gradient (the unit geodetic normal) at points ``(K, 3)``."""
+    lon, lat, h = xyz_to_lonlat(xyz, body)
+    lam, phi = np.radians(lon), np.radians(lat)
+    n = np.stack([np.cos(phi) * np.cos(lam), np.cos(phi) * np.sin(lam), np.sin(phi)], axis=-1)
+    return np.asarray(h, dtype=np.float64), n
+
+
+class _Anchors:
+    """Per-point prior blocks (GCPs and heights) added to ``V`` and ``g_x``."""
+
+    def __init__(self, n_points: int, gcps, heights, body):
+        self.body = body
+        self.gcp = None
+        self.height = None
+        if gcps is not None:
+            idx = np.asarray(gcps.point_index, dtype=np.int64).reshape(-1)
+            xyz = np.asarray(gcps.xyz, dtype=np.float64)
+            if xyz.shape != (idx.size, 3):
+                raise ShapeError(f"GroundControl.xyz must have shape ({idx.size}, 3), got {xyz.shape}")
+            sig = np.broadcast_to(np.asarray(gcps.sigma_m, dtype=np.float64).reshape(
+                (-1, 1) if np.ndim(gcps.sigma_m) == 1 else np.shape(gcps.sigma_m)), (idx.size, 3)).copy()
+            self._check(idx, n_points, sig, "GroundControl")
+            self.gcp = (idx, xyz, 1.0 / sig**2)
+        if heights is not None:
+            idx = np.asarray(heights.point_index, dtype=np.int64).reshape(-1)
+            hh = np.asarray(heights.height_m, dtype=np.float64).reshape(-1)
+            if hh.shape != idx.shape:
+                raise ShapeError(f"HeightPrior.height_m must have shape ({idx.size},), got {hh.shape}")
+            sig = np.broadcast_to(np.asarray(heights.sigma_m, dtype=np.float64).reshape(-1), idx.shape).copy()
+            self._check(idx, n_points, sig, "HeightPrior")
+            self.height = (idx, hh, 1.0 / sig**2)
+
+    @staticmethod
+    def _check(idx, n_points, sig, name):
+        if idx.size and (idx.min() < 0 or idx.max() >= n_points):
+            raise CameraError(f"{name}.point_index must lie in [0, {n_points}), got [{idx.min()}, {idx.max()}]")
+        if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+            raise CameraError(f"{name}.sigma_m must be positive and finite")
+
+    def cost(self, points, active_pts) -> float:
+        c = 0.0
+        if self.gcp is not None:
+            idx, xyz, w = self.gcp
+            use = active_pts[idx]
+            c += float(np.sum(w[use] * (points[idx[use]] - xyz[use]) ** 2))
+        if self.height is not None:
+            idx, hh, w = self.height
+            use = active_pts[idx]
+            h, _ = _surface_normals(points[idx[use]], self.body)
+            c += float(np.sum(w[use] * (h - hh[use]) ** 2))
+        return c
+
+    def add(self, points, active_pts, V, gx):
+        """Add the anchors' Gauss-Newton blocks to ``V (M, 3, 3)`` and ``gx (M, 3)`` in place."""
+        m = V.shape[0]
+        if self.gcp is not None:
+            idx, xyz, w = self.gcp
+            use = active_pts[idx]
+            i = idx[use]
+            V += sum_by_index(i, w[use][:, :, None] * np.eye(3)[None], m)
+            gx += sum_by_index(i, w[use] * (points[i] - xyz[use]), m)
+        if self.height is not None:
+            idx, hh, w = self.height
+            use = active_pts[idx]
+            i = idx[use]
+            h, n = _surface_normals(points[i], self.body)
+            V += sum_by_index(i, w[use][:, None, None] * n[:, :, None] * n[:, None, :], m)
+            gx += sum_by_index(i, (w[use] * (h - hh[use]))[:, None] * n, m)
+
+
+class _Layout:
+    """Observation groupings of one Levenberg-Marquardt run and the reduced-system assembly.
+
+    The reduced camera matrix ``S = U - sum_i sum_{k, l in i} Y_k Y_l^T`` is assembled from the
+    pairs of observations that share a point, grouped by the pair of cameras they belong to:
+    each camera pair's block is one matrix product (BLAS) over its pairs. The cost is the
+    number of such pairs, linear in the observations for bounded track length.
+    """
+
+    def __init__(self, ci, pi, n_cams, n_points):
+        self.ci, self.pi = ci, pi
+        order = np.argsort(ci, kind="stable")
+        counts = np.bincount(ci, minlength=n_cams)
+        stops = np.cumsum(counts)
+        self.cam_groups = [(j, order[stops[j] - counts[j]: stops[j]]) for j in np.nonzero(counts)[0]]
+        # pairs (a, b), a before b, of observations of the same point
+        porder = np.argsort(pi, kind="stable")
+        pc = np.bincount(pi, minlength=n_points)
+        pstart = np.cumsum(pc) - pc
+        sp = pi[porder]
+        pos = np.arange(sp.size) - pstart[sp]  # rank of each observation within its point
+        rep = pc[sp] - 1 - pos
+        a_sorted = np.repeat(np.arange(sp.size), rep)
+        first = np.repeat(np.arange(sp.size) + 1, rep)
+        offs = np.arange(a_sorted.size) - np.repeat(np.cumsum(rep) - rep, rep)
+        pa = porder[a_sorted]
+        pb = porder[first + offs]
+        # orient every pair so that cam(a) <= cam(b), then group by camera pair
+        swap = ci[pa] > ci[pb]
+        pa, pb = np.where(swap, pb, pa), np.where(swap, pa, pb)
+        keys = ci[pa] * n_cams + ci[pb]
+        korder = np.argsort(keys, kind="stable")
+        self.pa, self.pb = pa[korder], pb[korder]
+        keys = keys[korder]
+        cut = np.concatenate([[0], np.nonzero(np.diff(keys))[0] + 1, [keys.size]]) if keys.size else np.zeros(1, int)
+        self.key_bounds = list(zip(cut[:-1], cut[1:]))
+        self.ka = keys[cut[:-1]] // n_cams if keys.size else np.zeros(0, int)
+        self.kb = keys[cut[:-1]] % n_cams if keys.size else np.zeros(0, int)
+
+    def reduced_system(self, Ud, Y, C, P):
+        """``S`` as a dense array (few camera parameters) or a CSC sparse matrix."""
+        diag = Ud.copy()
+        for j, sel in self.cam_groups:
+            Yj = Y[sel].transpose(1, 0, 2).reshape(P, -1)
+            diag[j] -= Yj @ Yj.T
+        Ya = Y[self.pa]
+        Yb = Y[self.pb]
+        blocks = np.empty((len(self.key_bounds), P, P))
+        for k, (s0, s1) in enumerate(self.key_bounds):
+            blocks[k] = np.tensordot(Ya[s0:s1], Yb[s0:s1], axes=([0, 2], [0, 2]))
+        same = self.ka == self.kb
+        if np.any(same):  # a camera seeing one point twice: both orders land on its diagonal
+            diag[self.ka[same]] -= blocks[same] + blocks[same].transpose(0, 2, 1)
+        off = ~same
+        ka, kb, blk = self.ka[off], self.kb[off], -blocks[off]
+        if C * P <= _DENSE_LIMIT:
+            S4 = np.zeros((C, P, C, P))
+            idx = np.arange(C)
+            S4[idx, :, idx, :] = diag
+            S4[ka, :, kb, :] = blk
+            S4[kb, :, ka, :] = blk.transpose(0, 2, 1)
+            return S4.reshape(C * P, C * P)
+        grid_r, grid_c = np.meshgrid(np.arange(P), np.arange(P), indexing="ij")
+        rows, cols, vals = [], [], []
+        for r_, c_, b_ in ((np.arange(C), np.arange(C), diag), (ka, kb, blk), (kb, ka, blk.transpose(0, 2, 1))):
+            rows.append((r_[:, None, None] * P + grid_r).ravel())
+            cols.append((c_[:, None, None] * P + grid_c).ravel())
+            vals.append(b_.ravel())
+        return scipy.sparse.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                       shape=(C * P, C * P))
+
+
+class _Problem:
+    """Arrays and the Levenberg-Marquardt iteration of one bundle adjustment."""
+
+    def __init__(self, corrections, cam_idx, pt_idx, pix, n_points, free, anchors, loss, sigma0,
+                 prior_sigma_px, t0):
+        self.corr = corrections
+        self.n_cams = len(corrections)
+        self.cam_idx = cam_idx
+        self.pt_idx = pt_idx
+        self.pix = pix
+        self.m = n_points
+        self.free = free  # (C,) bool: camera parameters are adjusted
+        self.anchors = anchors
+        self.rho, self.drho = LOSSES[loss]
+        self.sigma0 = sigma0
+        self.prior_sigma_px = prior_sigma_px
+        self.pmax = max([c.n_params for c in corrections] + [1])
+        self.t0 = t0
+        self.history: list[dict] = []
+        self.iterations = 0
+        self.col_scale = None  # (C, pmax): parameter units per pixel of image motion
+        self.prior_w = None  # (C, pmax): 1 / sigma^2 in scaled units
+        self.lambda0 = 1e-4
+
+    # -- evaluation --
+    def params_list(self, z):
+        """Natural-unit parameter vectors from the scaled ``z (C, pmax)``."""
+        p = z * self.col_scale
+        return [p[j, : self.corr[j].n_params].copy() for j in range(self.n_cams)]
+
+    def residuals(self, z, points, obs):
+        """``project - pix`` ``(len(obs), 2)`` for the observation indices ``obs``."""
+        params = self.params_list(z) if self.col_scale is not None else [c.zeros() for c in self.corr]
+        out = np.full((obs.size, 2), np.nan)
+        ci = self.cam_idx[obs]
+        order = np.argsort(ci, kind="stable")
+        counts = np.bincount(ci, minlength=self.n_cams)
+        stops = np.cumsum(counts)
+        for j in np.nonzero(counts)[0]:
+            sel = order[stops[j] - counts[j]: stops[j]]
+            o = obs[sel]
+            out[sel] = self.corr[j].project(params[j], points[self.pt_idx[o]]) - self.pix[o]
+        return out
+
+    def linearize(self, z, points, obs):
+        params = self.params_list(z) if self.col_scale is not None else [c.zeros() for c in self.corr]
+        n = obs.size
+        r = np.full((n, 2), np.nan)
+        jc = np.zeros((n, 2, self.pmax))
+        jx = np.full((n, 2, 3), np.nan)
+        ci = self.cam_idx[obs]
+        order = np.argsort(ci, kind="stable")
+        counts = np.bincount(ci, minlength=self.n_cams)
+        stops = np.cumsum(counts)
+        for j in np.nonzero(counts)[0]:
+            sel = order[stops[j] - counts[j]: stops[j]]
+            o = obs[sel]
+            pix, jp, jxx = self.corr[j].linearize(params[j], points[self.pt_idx[o]])
+            r[sel] = pix - self.pix[o]
+            jx[sel] = jxx
+            if self.free[j]:
+                jc[sel, :, : jp.shape[-1]] = jp
+        return r, jc, jx
+
+    def set_scaling(self, jc, obs):
+        """Fix the parameter scaling from the first Jacobian: one scaled unit ~ one pixel."""
+        ci = self.cam_idx[obs]
+        sq = np.sum(jc * jc, axis=1)  # (n, pmax)
+        ms = sum_by_index(ci, sq, self.n_cams) / np.maximum(np.bincount(ci, minlength=self.n_cams), 1)[:, None]
+        rms = np.sqrt(ms)
+        scale = np.where(rms > 0, 1.0 / np.where(rms > 0, rms, 1.0), 0.0)
+        self.col_scale = scale
+        prior_w = np.zeros((self.n_cams, self.pmax))
+        for j, c in enumerate(self.corr):
+            if not self.free[j]:
+                continue
+            sig = np.full(self.pmax, np.nan)
+            sig[: c.n_params] = c.sigmas
+            sig_scaled = np.where(np.isfinite(sig), sig / np.where(scale[j] > 0, scale[j], 1.0), self.prior_sigma_px)
+            prior_w[j] = np.where(scale[j] > 0, 1.0 / sig_scaled**2, 0.0)
+        self.prior_w = prior_w
+        self.active_params = (scale > 0) & self.free[:, None]
+        self.active_params[:, :] &= np.arange(self.pmax)[None, :] < np.array([c.n_params for c in self.corr])[:, None]
+
+    def cost(self, r, z, points, active_pts, s):
+        e2 = np.sum(r * r, axis=1)
+        if not np.all(np.isfinite(e2)):
+            return float("inf")
+        c = (s / self.sigma0) ** 2 * float(np.sum(self.rho(e2 / (s * s))))
+        c += float(np.sum(self.prior_w * z * z))
+        return c + self.anchors.cost(points, active_pts)
+
+    def _record(self, stage, r, cost, lam, step_px=float("nan")):
+        e2 = np.sum(r * r, axis=1)
+        self.history.append({
+            "iteration": self.iterations, "seconds": time.perf_counter() - self.t0,
+            "rms_px": float(np.sqrt(np.mean(e2))) if e2.size else float("nan"),
+            "cost": float(cost), "lambda": float(lam), "stage": stage, "step_px": float(step_px),
+        })
+
+    # -- one damped Gauss-Newton step by the Schur complement --
+    def layout(self, obs):
+        """Index arrays for the observations ``obs``, fixed during one Levenberg-Marquardt run."""
+        return _Layout(self.cam_idx[obs], self.pt_idx[obs], self.n_cams, self.m)
+
+    def _step(self, lay, r, jc, jx, w, z, points, active_pts, lam):
+        m, C, P = self.m, self.n_cams, self.pmax
+        ci, pi = lay.ci, lay.pi
+        sw = np.sqrt(w)
+        act = self.active_params  # (C, P)
+        # scaled camera Jacobian, zero on inactive parameters; whitened by sqrt(weight)
+        A = jc * (self.col_scale * act)[ci][:, None, :] * sw[:, None, None]  # (n, 2, P)
+        B = jx * sw[:, None, None]  # (n, 2, 3)
+        rw = r * sw[:, None]
+        U = np.zeros((C, P, P))
+        gc = np.zeros((C, P))
+        for j, sel in lay.cam_groups:
+            Aj = A[sel].reshape(-1, P)
+            U[j] = Aj.T @ Aj
+            gc[j] = Aj.T @ rw[sel].reshape(-1)
+        U[:, np.arange(P), np.arange(P)] += self.prior_w
+        gc += self.prior_w * z
+        At = A.transpose(0, 2, 1)
+        Bt = B.transpose(0, 2, 1)
+        V = sum_by_index(pi, Bt @ B, m)
+        gx = sum_by_index(pi, (Bt @ rw[:, :, None])[..., 0], m)
+        self.anchors.add(points, active_pts, V, gx)
+        Wo = At @ B  # (n, P, 3)
+
+        dU = np.einsum("caa->ca", U).copy()
+        big = float(dU[act].max()) if act.any() else 1.0
+        dU = np.where(act, np.maximum(dU, 1e-12 * max(big, 1e-300)), 1.0)
+        dV = np.einsum("maa->ma", V).copy()
+        dV = np.maximum(dV, 1e-12 * np.maximum(dV.max(axis=1, keepdims=True), 1e-300))
+        dV[~active_pts] = 1.0
+        Ud = U
+        Ud[:, np.arange(P), np.arange(P)] += lam * dU
+        # inactive parameters: identity rows and columns, zero right-hand side
+        Ud *= (act[:, :, None] & act[:, None, :])
+        Ud[:, np.arange(P), np.arange(P)] += ~act
+        gc = np.where(act, gc, 0.0)
+        Vd = V
+        Vd[:, np.arange(3), np.arange(3)] += lam * dV
+        Vd[~active_pts] = np.eye(3)
+        gx = np.where(active_pts[:, None], gx, 0.0)
+        try:
+            L = np.linalg.cholesky(Vd)
+        except np.linalg.LinAlgError:
+            return None
+        Linv = np.linalg.inv(L)  # lower triangular, (m, 3, 3)
+        Vinv = Linv.transpose(0, 2, 1) @ Linv  # L^-T L^-1
+        Y = Wo @ Linv[pi].transpose(0, 2, 1)  # W L^-T, (n, P, 3)
+        vx = (Vinv @ gx[:, :, None])[..., 0]
+        rhs = -gc + sum_by_index(ci, (Wo @ vx[pi][:, :, None])[..., 0], C)
+        S = lay.reduced_system(Ud, Y, C, P)
+        if isinstance(S, np.ndarray):
+            try:
+                dc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True, check_finite=False),
+                                            rhs.reshape(-1), check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                return None
+        else:
+            try:
+                dc = scipy.sparse.linalg.splu(S).solve(rhs.reshape(-1))
+            except RuntimeError:
+                return None
+        if not np.all(np.isfinite(dc)):
+            return None
+        dcm = dc.reshape(C, P) * act
+        t = gx + sum_by_index(pi, (Wo.transpose(0, 2, 1) @ dcm[ci][:, :, None])[..., 0], m)
+        dx = -(Vinv @ t[:, :, None])[..., 0]
+        dx[~active_pts] = 0.0
+        # predicted decrease of the reweighted quadratic model (Madsen et al. eq. 3.10)
+        g_dot = float(np.sum(gc * dcm) + np.sum(gx * dx))
+        damp = float(np.sum(lam * dU * act * dcm * dcm) + np.sum(lam * dV * dx * dx))
+        pred = -g_dot + damp
+        # image motion of the step (pixels, unweighted), for the stopping test
+        jd = (jc * (self.col_scale * act)[ci][:, None, :] @ dcm[ci][:, :, None])[..., 0] + (jx @ dx[pi][:, :, None])[..., 0]
+        step_px = float(np.sqrt(np.mean(np.sum(jd * jd, axis=1)))) if jd.size else 0.0
+        return dcm, dx, pred, step_px
+
+    def run_lm(self, z, points, obs, s, stage, max_iter, tol=1e-6, step_tol_px=1e-3):
+        """Levenberg-Marquardt on the observations ``obs`` at robust scale ``s``.
+
+        Returns ``(z, points, converged, reason)``.
+        """
+        active_pts = np.bincount(self.pt_idx[obs], minlength=self.m) >= 2
+        lay = self.layout(obs)
+        lam = self.lambda0
+        nu = 2.0
+        r, jc, jx = self.linearize(z, points, obs)
+        cost = self.cost(r, z, points, active_pts, s)
+        if not math.isfinite(cost):
+            return z, points, False, "non-finite residuals at the start"
+        self._record(stage, r, cost, lam)
+        for _ in range(max_iter):
+            w = self.drho(np.sum(r * r, axis=1) / (s * s)) / self.sigma0**2
+            res = self._step(lay, r, jc, jx, w, z, points, active_pts, lam)
+            if res is None:
+                lam *= nu
+                nu *= 2.0
+                if lam > 1e16:
+                    return z, points, False, "the damped normal equations stay singular"
+                continue
+            dcm, dx, pred, step_px = res
+            z_new = z + dcm
+            pts_new = points + dx
+            r_new = self.residuals(z_new, pts_new, obs)
+            cost_new = self.cost(r_new, z_new, pts_new, active_pts, s)
+            rho_gain = (cost - cost_new) / pred if pred > 0 else -1.0
+            self.iterations += 1
+            if math.isfinite(cost_new) and rho_gain > 0:
+                decrease = cost - cost_new
+                z, points = z_new, pts_new
+                cost = cost_new
+                # Nielsen's update, but down by up to 10x: the weakly determined (prior-held)
+                # directions only converge once the damping falls below their curvature
+                lam *= max(0.1, 1.0 - (2.0 * rho_gain - 1.0) ** 3)
+                lam = max(lam, 1e-15)
+                nu = 2.0
+                r, jc, jx = self.linearize(z, points, obs)
+                self._record(stage, r, cost, lam, step_px)
+                if decrease <= tol * max(cost, 1e-300) or step_px < step_tol_px:
+                    if lam > _LAMBDA_POLISH:
+                        # the damping may be what keeps the step small in directions held only
+                        # by the priors (gauge): try undamped before calling it converged
+                        lam = _LAMBDA_POLISH
+                        continue
+                    return z, points, True, "converged"
+            else:
+                self._record(stage, r, cost, lam)
+                if pred <= 1e-12 * max(cost, 1e-300) and lam <= 1e3 * _LAMBDA_POLISH:
+                    return z, points, True, "converged (no further decrease)"
+                lam *= nu
+                nu *= 2.0
+                if lam > 1e16:
+                    return z, points, False, "stalled: no step decreases the cost"
+        return z, points, False, f"stopped after {max_iter} iterations"
+
+
+def _as_corrections(cameras, corrections, options):
+    out = []
+    for j, cam in enumerate(cameras):
+        c = None if corrections is None else corrections[j]
+        if c is None:
+            c = default_correction(cam, **options)
+        if not isinstance(c, Correction):
+            raise CameraError(f"corrections[{j}] must be a Correction or None, got {type(c).__name__}")
+        if c.camera is not cam:
+            raise CameraError(f"corrections[{j}] wraps another camera than cameras[{j}]; build it from that camera")
+        out.append(c)
+    return out
+
+
+def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_scale_px: float = 1.0,
+                  loss: str = "cauchy", corrections=None, prior_sigma_px: float = 100.0,
+                  pointing_sigma_rad=None, position_sigma_m=None, adjust_focal: bool = False,
+                  adjust_drift: bool = False, rpc_affine: bool = False, gcps: GroundControl | None = None,
+                  heights: HeightPrior | None = None, outlier_threshold_px=None, outlier_sigmas: float = 4.0,
+                  max_outlier_rounds: int = 6, outlier_change_tol: float = 1e-3, min_observations=None, max_iterations: int = 100,
+                  tol: float = 1e-6) -> BundleResult:
+    """Adjust cameras and tie points to minimise the robust reprojection error (module docstring).
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        Pinhole, pushbroom and RPC cameras in any mix.
+    cam_idx, pt_idx : (N,) int
+        Camera and point index of each observation (``0 <= pt_idx < M``).
+    pix : (N, 2) float
+        Observed pixels (col, row), top-left pixel centre (0.5, 0.5).
+    points : (M, 3) float, optional
+        Initial body-fixed points (m); triangulated with the input cameras when omitted (rows
+        that are NaN are triangulated too).
+    fixed : sequence of int
+        Cameras held exactly as they are.
+    loss_scale_px : float
+        Pixel noise scale ``sigma_0`` of the robust loss (residuals well below it count fully).
+    loss : {"cauchy", "huber", "soft_l1", "linear"}
+    corrections : sequence of Correction or None, optional
+        Per-camera correction models; ``None`` entries get :func:`default_correction` with
+        ``adjust_focal``, ``adjust_drift``, ``rpc_affine``, ``pointing_sigma_rad`` and
+        ``position_sigma_m``.
+    prior_sigma_px : float
+        Default prior on each correction parameter, in pixels of image motion.
+    gcps : GroundControl, optional
+    heights : HeightPrior, optional
+        Absolute anchoring of some points.
+    outlier_threshold_px : float, optional
+        Residual norm above which an observation is an outlier; by default
+        ``max(outlier_sigmas * sigma, loss_scale_px / 2)`` with ``sigma`` the robust (median
+        based) per-axis standard deviation of the inlier residuals.
+    max_outlier_rounds : int
+    outlier_change_tol : float
+        The outlier rounds stop once at most this fraction of the observations (or two, if more)
+        changes state.
+    min_observations : int, optional
+        Fewest inlier observations a camera needs to be adjusted (default: twice its number of
+        parameters); a camera with fewer is reported and left as it was.
+    max_iterations : int
+        Levenberg-Marquardt iterations per stage.
+    tol : float
+        Relative cost decrease below which an iteration counts as converged.
+
+    Returns
+    -------
+    BundleResult
+
+    Raises
+    ------
+    ShapeError, CameraError
+        Bad observation arrays, indices out of range, unknown ``loss``, a point array of the
+        wrong shape.
+    """
+    t0 = time.perf_counter()
+    cameras = list(cameras)
+    ci, pi, px, m = check_observations(cameras, cam_idx, pt_idx, pix)
+    if points is not None:
+        pts_in = np.asarray(points, dtype=np.float64)
+        if pts_in.ndim != 2 or pts_in.shape[1] != 3 or pts_in.shape[0] < m:
+            raise ShapeError(f"points must have shape (M, 3) with M >= {m} (max pt_idx + 1), got {pts_in.shape}")
+        m = pts_in.shape[0]
+    if loss not in LOSSES:
+        raise CameraError(f"unknown loss {loss!r}; use one of {sorted(LOSSES)}")
+    sigma0 = float(loss_scale_px)
+    if not (math.isfinite(sigma0) and sigma0 > 0):
+        raise CameraError(f"loss_scale_px must be a positive number of pixels, got {loss_scale_px!r}")
+    if not (math.isfinite(float(prior_sigma_px)) and prior_sigma_px > 0):
+        raise CameraError(f"prior_sigma_px must be positive, got {prior_sigma_px!r}")
+    n_cams = len(cameras)
+    fixed_set = set()
+    for f in fixed:
+        fi = int(f)
+        if not 0 <= fi < n_cams:
+            raise CameraError(f"fixed camera index {f!r} is not in [0, {n_cams})")
+        fixed_set.add(fi)
+    options = dict(focal=adjust_focal, drift=adjust_drift, affine=rpc_affine,
+                   pointing_sigma_rad=pointing_sigma_rad, position_sigma_m=position_sigma_m)
+    corr = _as_corrections(cameras, corrections, options)
+    anchors = _Anchors(m, gcps, heights, cameras[0].body)
+
+    # initial points
+    if points is None:
+        pts0 = triangulate(cameras, ci, pi, px) if m == int(pi.max()) + 1 else np.full((m, 3), np.nan)
+        if pts0.shape[0] < m:
+            pts0 = np.vstack([pts0, np.full((m - pts0.shape[0], 3), np.nan)])
+    else:
+        pts0 = pts_in.copy()
+        missing = ~np.all(np.isfinite(pts0), axis=1)
+        if missing.any():
+            need = missing[pi]
+            if need.any():
+                sub = np.unique(pi[need])
+                remap = np.full(m, -1)
+                remap[sub] = np.arange(sub.size)
+                tri = triangulate(cameras, ci[need], remap[pi[need]], px[need])
+                pts0[sub] = tri
+    pts0[~np.all(np.isfinite(pts0), axis=1)] = np.nan
+
+    n_obs_cam = np.bincount(ci, minlength=n_cams)
+    status = ["adjusted"] * n_cams
+    for j in range(n_cams):
+        if j in fixed_set:
+            status[j] = "fixed"
+        elif n_obs_cam[j] == 0:
+            status[j] = "no observations"
+    free = np.array([s == "adjusted" for s in status])
+
+    prob = _Problem(corr, ci, pi, px, m, free, anchors, loss, sigma0, float(prior_sigma_px), t0)
+    all_obs = np.arange(ci.size)
+    point_ok = np.all(np.isfinite(pts0), axis=1)
+    res0 = np.full((ci.size, 2), np.nan)
+    use0 = point_ok[pi]
+    if use0.any():
+        res0[use0] = prob.residuals(None, pts0, all_obs[use0])
+    inl = np.all(np.isfinite(res0), axis=1)
+
+    def prune(mask, allow_reset=True):
+        """Drop points with < 2 observations in ``mask`` and (``allow_reset``) cameras below their minimum."""
+        changed = True
+        while changed:
+            changed = False
+            cnt = np.bincount(pi[mask], minlength=m)
+            bad_pt = cnt < 2
+            new = mask & ~bad_pt[pi]
+            ccount = np.bincount(ci[new], minlength=n_cams)
+            for j in range(n_cams):
+                if not free[j] or not allow_reset:
+                    continue
+                need = min_observations if min_observations is not None else 2 * corr[j].n_params
+                if ccount[j] < need:
+                    free[j] = False
+                    status[j] = "too few inliers" if n_obs_cam[j] else "no observations"
+                    log.info("camera %d has %d inlier observations (< %d): left as it was", j, ccount[j], need)
+                    changed = True
+            # a held camera's observations still constrain points; an unadjustable one's do not
+            dropped = np.array([st in ("too few inliers",) for st in status])
+            new &= ~dropped[ci]
+            if not np.array_equal(new, mask):
+                changed = True
+            mask = new
+        return mask
+
+    inl = prune(inl, allow_reset=False)
+    z = np.zeros((n_cams, prob.pmax))
+    points_cur = pts0.copy()
+    message = ""
+    converged = False
+    rounds = 0
+    if not np.any(inl):
+        message = "no usable observations (no point seen twice with finite projections)"
+    else:
+        obs = all_obs[inl]
+        _, jc0, _ = prob.linearize(z, points_cur, obs)
+        prob.set_scaling(jc0, obs)
+        # graduated robust scale: from the spread of the initial residuals down to sigma0
+        s = max(sigma0, 3.0 * _robust_sigma(res0[inl]))
+        while True:
+            # the wide-scale stages only warm-start the outlier rounds: a looser tolerance
+            z, points_cur, converged, message = prob.run_lm(
+                z, points_cur, obs, s, f"robust s={s:.3g}px", max_iterations, tol if s <= sigma0 else max(tol, 1e-4))
+            if s <= sigma0:
+                break
+            s_next = 3.0 * _robust_sigma(prob.residuals(z, points_cur, obs))
+            if s_next <= 2.0 * sigma0:
+                break
+            s = max(sigma0, min(s / 3.0, s_next))
+        # outlier rounds: threshold, drop, re-adjust at sigma0, until the inlier set settles
+        s_prev = s
+        for rounds in range(1, max_outlier_rounds + 1):
+            valid = np.all(np.isfinite(points_cur), axis=1)
+            cand = valid[pi] & np.array([st in ("adjusted", "fixed") for st in status])[ci]
+            r_all = np.full((ci.size, 2), np.nan)
+            r_all[cand] = prob.residuals(z, points_cur, all_obs[cand])
+            e = np.linalg.norm(r_all, axis=1)
+            if outlier_threshold_px is not None:
+                thr = float(outlier_threshold_px)
+            else:
+                thr = max(outlier_sigmas * _robust_sigma(r_all[inl]), 0.5 * sigma0)
+            # a camera is judged (and reset) only once the block has been adjusted at sigma0;
+            # observations dropped before that are re-admitted if they fit later
+            final = s_prev <= sigma0
+            was_free = free.copy()
+            new_inl = prune(cand & np.isfinite(e) & (e <= thr), allow_reset=final)
+            reset = was_free & ~free
+            if reset.any():
+                z[reset] = 0.0
+                prob.active_params[reset] = False
+                prob.prior_w[reset] = 0.0
+            n_changed = int(np.sum(new_inl != inl))
+            if final and not reset.any() and n_changed <= max(outlier_change_tol * ci.size, 2):
+                break
+            inl = new_inl
+            if not np.any(inl):
+                message = "every observation was rejected as an outlier"
+                converged = False
+                break
+            obs = all_obs[inl]
+            z, points_cur, converged, message = prob.run_lm(z, points_cur, obs, sigma0, f"outliers {rounds}",
+                                                            max_iterations, tol)
+            s_prev = sigma0
+
+    params = prob.params_list(z) if prob.col_scale is not None else [c.zeros() for c in corr]
+    out_cams = []
+    for j, c in enumerate(corr):
+        if free[j] and np.any(params[j] != 0):
+            cam = c.corrected(params[j])
+        else:
+            cam = cameras[j]
+            params[j] = c.zeros()
+        out_cams.append(cam)
+    point_valid = np.bincount(pi[inl], minlength=m) >= 2
+    pts_out = np.where(point_valid[:, None], points_cur, np.nan)
+    res_after = np.full((ci.size, 2), np.nan)
+    ok_after = point_valid[pi]
+    if ok_after.any():
+        res_after[ok_after] = project_observations(out_cams, ci[ok_after], pts_out[pi[ok_after]]) - px[ok_after]
+    for j in range(n_cams):
+        if not np.all(np.isfinite(np.asarray(params[j]))):
+            raise CameraError(f"camera {j}'s correction became non-finite; the block is degenerate")
+    rb = _norm_stats(res0, inl)
+    ra = _norm_stats(res_after, inl)
+    per_camera = []
+    for j in range(n_cams):
+        sel = ci == j
+        cb = _norm_stats(res0, sel & inl)
+        ca = _norm_stats(res_after, sel & inl)
+        per_camera.append({
+            "index": j, "kind": getattr(cameras[j], "kind", type(cameras[j]).__name__),
+            "n_observations": int(sel.sum()), "n_inliers": int((sel & inl).sum()),
+            "adjusted": bool(free[j]), "status": status[j],
+            "rms_before": cb[0], "rms_after": ca[0], "median_after": ca[1], "max_after": ca[2],
+            "correction": corr[j].summary(params[j]),
+        })
+    if not message:
+        message = "converged" if converged else "not converged"
+    return BundleResult(
+        cameras=out_cams, points=pts_out, point_valid=point_valid, inliers=inl,
+        rms_before=rb[0], rms_after=ra[0], median_before=rb[1], median_after=ra[1], max_before=rb[2],
+        max_after=ra[2], residuals_before=res0, residuals_after=res_after, per_camera=per_camera,
+        params=params, corrections=corr, converged=bool(converged and math.isfinite(ra[0])), message=message,
+        iterations=prob.iterations, seconds=time.perf_counter() - t0, history=prob.history,
+        outlier_rounds=rounds, loss=loss, loss_scale_px=sigma0,
+    )

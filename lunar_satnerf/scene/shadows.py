@@ -16,12 +16,12 @@ it: with ``x = clip(delta_max / r, -1, 1)``,
 1 for a clear horizon (``delta_max <= -r``), 0 behind a ridge (``delta_max >= r``), and a
 penumbra in between, so shadow edges are soft over ``2 r / tan(slope)`` of ground.
 
-Samples are spaced ``max(0.25 cell, 3 % of x)``: fine near the point, coarser far away where the
-same angular accuracy needs fewer samples. The cubic surface is used within four cells, beyond
-that a bilinear interpolant of the spline sampled every half cell. Where the highest terrain of
-the surrounding blocks stays well below the ray (1.5 solar radii), the ray skips a block at a
-time without sampling. A point's march stops when its ray rises above the highest terrain,
-leaves the grid, or is fully occluded.
+Samples are a quarter cell apart. The cubic surface is used within four cells, beyond that a
+bilinear interpolant of the spline sampled every half cell. Where the highest terrain of the
+surrounding blocks (4 x 4 cells) cannot rise above the horizon found so far (or 1.5 solar radii
+below the Sun's centre), the ray skips a block at a time without sampling. A point's march
+stops when its ray leaves the grid, is fully occluded, or rises so far above the highest terrain
+that nothing can come within a solar radius of the Sun's centre.
 Attached shadows (the Sun below the local tangent plane, ``mu0 <= 0``) are left to the
 photometry, which gives them zero light.
 """
@@ -61,7 +61,7 @@ class ShadowCaster:
     point over every ``tile x tile`` block of cells dilated by one block each way.
     """
 
-    def __init__(self, hf: HeightField, tile: int = 8, cubic_cells: float = 4.0):
+    def __init__(self, hf: HeightField, tile: int = 4, cubic_cells: float = 4.0):
         self.cubic_cells = float(cubic_cells)
         self.step_cells = 0.25
         self.hf = hf
@@ -93,7 +93,7 @@ class ShadowCaster:
         j = np.clip(((e - self.hf.east0) // t).astype(np.intp), 0, self.tile_max.shape[1] - 1)
         return self.tile_max[i, j]
 
-    def visibility(self, points, sun_local, disc_deg: float = SOLAR_DISC_DEG, growth: float = 0.03,
+    def visibility(self, points, sun_local, disc_deg: float = SOLAR_DISC_DEG, growth: float = 0.0,
                    normals=None) -> np.ndarray:
         """Fraction of the solar disc visible from each surface point.
 
@@ -106,7 +106,8 @@ class ShadowCaster:
         disc_deg:
             Apparent solar diameter in degrees (0.53); 0 gives a point source (hard shadows).
         growth:
-            Relative growth of the sample spacing with distance.
+            Relative growth of the sample spacing with distance (0: a quarter cell throughout;
+            a growth misses narrow peaks far away, 0.03 makes low-Sun marches ~2x faster).
         normals:
             Optional ``(N, 3)`` unit surface normals: the local tangent plane then starts the
             horizon at ``-asin(n . s)``, so a Sun partly below the tangent plane is partly hidden
@@ -116,8 +117,9 @@ class ShadowCaster:
         -------
         ``(N,)`` float64 fractions in [0, 1].
 
-        A sample is evaluated only where the block maximum says the terrain could come within
-        1.5 solar radii of the ray; elsewhere the ray skips a whole block.
+        A sample is evaluated only where the block maximum says the terrain could rise above
+        ``max(delta_max, -1.5 r)`` (the horizon found so far, or 1.5 solar radii below the Sun's
+        centre); elsewhere the ray skips a whole block.
         """
         hf = self.hf
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -140,12 +142,15 @@ class ShadowCaster:
         while idx.size:
             xi = x[idx]
             q = p[idx] + xi[:, None] * s
-            ok = (q[:, 0] >= e0) & (q[:, 0] <= e1) & (q[:, 1] >= n0) & (q[:, 1] <= n1) & (q[:, 2] <= self.u_top)
+            # done once the ray is so high that even the highest terrain is r below the Sun's centre
+            ok = ((q[:, 0] >= e0) & (q[:, 0] <= e1) & (q[:, 1] >= n0) & (q[:, 1] <= n1)
+                  & (q[:, 2] - self.u_top <= r * xi / cos_el))
             if not ok.all():
                 idx, q, xi = idx[ok], q[ok], xi[ok]
                 if idx.size == 0:
                     break
-            thr = -1.5 * max(r, 1e-4) * (xi + skip) / cos_el
+            ang = np.maximum(dmax[idx], -1.5 * max(r, 1e-4))
+            thr = np.where(ang >= 0.0, ang * xi, ang * (xi + skip)) / cos_el
             near = (self._tile_max(q[:, 0], q[:, 1]) - q[:, 2]) > thr
             step = np.full(idx.size, skip)
             if near.any():

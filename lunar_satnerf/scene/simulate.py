@@ -123,6 +123,7 @@ def _auto_margin(spec: SceneSpec, frame, views, bounds) -> float:
     need = 0.1 * max(spec.extent_m)
     for v in views:
         cam = _sensors.build_camera(spec, frame, v, t.mean_height_m)
+        _sensors.check_sees_scene(cam, frame, bounds, t.mean_height_m, v)
         fp = _sensors.footprint_local(cam, frame, heights)
         if fp.size:
             beyond = max(float(np.max(e0 - fp[:, 0])), float(np.max(fp[:, 0] - e1)),
@@ -352,7 +353,7 @@ def _simulate_into(spec: SceneSpec, root: Path) -> None:
     gsd = float(np.mean([v.gsd_m for v in views]))
     manifest = {
         "body": "moon",
-        "site": {"lon": frame.lon, "lat": frame.lat},
+        "site": {"lon": spec.site.lon if -180.0 <= spec.site.lon < 180.0 else frame.lon, "lat": spec.site.lat},
         "bounds": {"east": [bounds[0], bounds[1]], "north": [bounds[2], bounds[3]]},
         "altitude_range": alt_range,
         "gsd_m": gsd,

@@ -194,7 +194,7 @@ def _crop_index(grid, east_min, east_max, north_min, north_max):
     return j0, j1, i0, i1
 
 
-def relax_slopes(heights: np.ndarray, spacing: float, max_slope_deg: float, iterations: int = 200) -> np.ndarray:
+def relax_slopes(heights: np.ndarray, spacing: float, max_slope_deg: float, iterations: int = 1000) -> np.ndarray:
     """Let slopes steeper than ``max_slope_deg`` relax, conserving volume (returns a new array).
 
     Each pass moves material across every steeper-than-critical cell edge (east-west and
@@ -264,8 +264,9 @@ def build_terrain(tspec, extent_m, margin_m: float, rng_craters: np.random.Gener
     """The height field of a :class:`~.spec.TerrainSpec` (before relief / mean normalisation).
 
     Heights = fBm roughness + the crater population (oldest first) + the hand-placed features,
-    then slope relaxation. Returns ``(HeightField, craters)`` where ``craters`` lists every
-    :class:`~.craters.Crater` superposed (for the albedo map). ``resolution_m`` overrides
+    then slope relaxation. Craters narrower than two grid cells are drawn but not superposed:
+    the grid cannot resolve them (they would only alias). Returns ``(HeightField, craters)``
+    where ``craters`` lists every :class:`~.craters.Crater` superposed (for the albedo map). ``resolution_m`` overrides
     ``tspec.resolution_m`` (the caller's resolved default).
     """
     from .craters import Crater, add_craters, sample_population
@@ -285,6 +286,7 @@ def build_terrain(tspec, extent_m, margin_m: float, rng_craters: np.random.Gener
         craters = sample_population(rng_craters, count, (east0 - reach, e1 + reach), (north0 - reach, n1 + reach),
                                     pop.d_min_m, pop.d_max_m, pop.sfd_slope, pop.depth_ratio, pop.rim_ratio,
                                     pop.degradation)
+    craters = [c for c in craters if c.diameter >= 2.0 * dx]
     craters += [Crater(f.east_m, f.north_m, f.diameter_m, f.depth_ratio, f.rim_ratio, f.degradation)
                 for f in tspec.features]
     add_craters(heights, east0, north0, dx, craters)

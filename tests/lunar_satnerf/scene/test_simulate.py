@@ -1,0 +1,312 @@
+"""simulate(): the dataset directory of the three presets, its truth, the effects, the hard cases."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cameras import LocalFrame
+from lunar_satnerf.dataset import load_dataset
+from lunar_satnerf.errors import DatasetError, SceneSpecError
+from lunar_satnerf.imageio import read_image
+from lunar_satnerf.scene import simulate
+from lunar_satnerf.scene.terrain import up_from_height
+
+TINY = dict(views=3, size=40)
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    return simulate("small", tmp_path_factory.mktemp("sim") / "small", **TINY)
+
+
+@pytest.fixture(scope="module")
+def large(tmp_path_factory):
+    return simulate("large", tmp_path_factory.mktemp("sim") / "large", **TINY)
+
+
+@pytest.fixture(scope="module")
+def polar(tmp_path_factory):
+    return simulate("polar", tmp_path_factory.mktemp("sim") / "polar", scattering__patches=12, **TINY)
+
+
+def test_small_dataset_layout(small):
+    ds = load_dataset(small)
+    m = ds.manifest
+    assert ds.site[:2] == (3.63, 26.13)
+    assert m["bounds"] == {"east": [-2.5, 2.5], "north": [-2.5, 2.5]}
+    assert m["effects"] == ["cast_shadows", "sensor_noise"] and set(m["effect_seconds"]) == set(m["effects"])
+    assert len(ds.images) == 3 and m["reflectance"] == "lunar-lambert"
+    for i, rec in enumerate(ds.images):
+        cam = ds.load_camera(i)
+        assert cam.kind == "pinhole" and (cam.width, cam.height) == (40, 40)
+        raw = read_image(rec.image)
+        assert raw.dtype == np.uint16 and raw.max() <= 4095 and rec.units == "DN"
+        img = ds.load_image(i, check_camera=cam)
+        assert np.all(np.isfinite(img)) and 0.02 < np.median(img) < 0.3     # lunar I/F
+        assert rec.exposure_s > 0 and rec.shadow_mask.is_file()
+        assert abs(float(rec.extra["sun_elevation_deg"])) <= 90
+        # the scene centre is in view
+        pix = cam.project(ds.frame.to_body([0.0, 0.0, 0.0]))
+        assert cam.in_image(pix)
+    for rel in ("quicklook.png", "truth/dem.tif", "truth/albedo.tif", "truth/points.ply", "altimetry/lola.csv"):
+        assert (small / rel).is_file(), rel
+    lo, hi = ds.altitude_range
+    assert lo < -0.3 and hi > 0.2 and hi - lo < 1.5
+    # 5 x 5 m, 0.75 m relief
+    from dem import read_dem
+
+    dem = read_dem(small / "truth" / "dem.tif")
+    h = dem.heights
+    assert float(np.nanmax(h) - np.nanmin(h)) == pytest.approx(0.75, abs=1e-5)
+
+
+def test_large_truth_dem_matches_the_spec(large):
+    """relief exactly 67.4 m; a lunar CRS; heights to 1 mm at lunar radius; points and LOLA agree."""
+    from dem import read_dem
+    from dem.grid import iau_family_code
+    from dem.pointcloud import read_ply
+    from dem.altimetry import read_altimetry
+
+    ds = load_dataset(large)
+    dem = read_dem(large / "truth" / "dem.tif")
+    h = dem.heights.astype(np.float64)
+    assert float(np.nanmax(h) - np.nanmin(h)) == pytest.approx(67.4, abs=1e-4)
+    assert iau_family_code(dem.grid.crs) == 30110
+    # 700 x 700 m (the grid snaps outward by at most a posting)
+    x0, y0, x1, y1 = dem.grid.bounds
+    assert 700.0 <= x1 - x0 <= 700.0 + 2.5 * dem.grid.res[0]
+    # the truth points (exact surface, body-fixed) lie on the DEM: sample it at their lon/lat
+    pts, nrm = read_ply(large / "truth" / "points.ply")
+    from cameras import xyz_to_lonlat
+
+    lon, lat, hp = xyz_to_lonlat(pts)
+    hs = dem.sample(lon, lat)
+    ok = np.isfinite(hs)
+    assert ok.mean() > 0.9
+    # bilinear sampling of a smooth surface: small; at the DEM cells themselves exact (below)
+    assert np.median(np.abs(hs[ok] - hp[ok])) < 0.05 * ds.gsd_m * 10
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-9)
+    # each DEM cell is the height of the surface point at its lon/lat, to 1 mm: rebuild the
+    # surface point from the local frame and check it lies h above the sphere
+    frame = LocalFrame(ds.site[0], ds.site[1])
+    glon, glat = dem.grid.lonlat()
+    k = (slice(10, None, 97), slice(5, None, 89))
+    enu = frame.lonlat_to_local(glon[k], glat[k], h[k])
+    up = up_from_height(enu[..., 0], enu[..., 1], h[k], frame.body.radius)
+    np.testing.assert_allclose(enu[..., 2], up, atol=1e-3)
+    # LOLA shots: Pt_Radius in km, 10 cm noise against the truth DEM
+    shots = read_altimetry(large / "altimetry" / "lola.csv")
+    assert len(shots) > 100
+    d = shots.height_m - dem.sample(shots.lon, shots.lat)
+    d = d[np.isfinite(d)]
+    assert abs(np.median(d)) < 0.1 and 0.05 < np.std(d) < 0.6
+
+
+def test_large_views_are_orbital_and_converge(large):
+    ds = load_dataset(large)
+    dirs = []
+    for i in range(len(ds.images)):
+        cam = ds.load_camera(i)
+        assert cam.kind == "pushbroom"
+        o, d = cam.rays(np.array([[20.0, 20.0]]))
+        dirs.append(d[0])
+        alt = np.linalg.norm(o[0]) - 1737400.0
+        assert 45e3 < alt < 55e3
+    conv = [math.degrees(math.acos(np.clip(dirs[a] @ dirs[b], -1, 1))) for a in range(3) for b in range(a + 1, 3)]
+    assert max(conv) > 10.0 and max(conv) < 60.0
+
+
+def test_polar_floor_is_permanently_shadowed_but_visible(polar):
+    ds = load_dataset(polar)
+    assert ds.effects == ["cast_shadows", "secondary_illumination", "sensor_noise"]
+    frame = ds.frame
+    floor = [60.0, -40.0]      # centre of the 800 m crater
+    from dem import read_dem
+
+    dem = read_dem(polar / "truth" / "dem.tif")
+    lon, lat, _ = frame.local_to_lonlat([floor[0], floor[1], 0.0])
+    hf = float(dem.sample(lon, lat))
+    p = frame.to_body([floor[0], floor[1], float(up_from_height(floor[0], floor[1], hf, frame.body.radius))])
+    exposures = []
+    for i, rec in enumerate(ds.images):
+        assert rec.extra["sun_elevation_deg"] <= 1.5
+        cam = ds.load_camera(i, true=True)
+        c, r = (int(v) for v in cam.project(p))
+        mask = read_image(rec.shadow_mask)
+        assert mask[r, c] == 1                      # in shadow in every view
+        exposures.append(rec.exposure_s)
+    # the long (PSR) exposures of the odd views are much longer than the normal ones
+    assert exposures[1] > 5 * max(exposures[0], exposures[2])
+
+
+def test_same_seed_same_files(tmp_path, small):
+    again = simulate("small", tmp_path / "again", **TINY)
+    for p in sorted(small.rglob("*")):
+        if p.is_dir():
+            continue
+        rel = p.relative_to(small)
+        q = again / rel
+        assert q.is_file(), rel
+        if rel.name == "scene.json":
+            a, b = json.loads(p.read_text()), json.loads(q.read_text())
+            a.pop("effect_seconds"), b.pop("effect_seconds")   # wall-clock timings
+            assert a == b
+        elif rel.suffix == ".tif" and rel.parts[0] == "truth" and rel.stem in ("dem", "albedo"):
+            from dem import read_raster
+
+            np.testing.assert_array_equal(read_raster(p)[0], read_raster(q)[0])   # CREATED tag differs
+        elif rel.suffix in (".tif", ".png"):
+            # OpenImageIO stamps a DateTime tag into every TIFF: compare the pixels
+            a, b = read_image(p), read_image(q)
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+        else:
+            assert p.read_bytes() == q.read_bytes(), rel
+    other = simulate("small", tmp_path / "other", seed=1, **TINY)
+    assert (other / "images" / "view_000.tif").read_bytes() != (small / "images" / "view_000.tif").read_bytes()
+
+
+def test_refuses_an_existing_directory(small):
+    with pytest.raises(DatasetError, match="exists"):
+        simulate("small", small, **TINY)
+
+
+# ---- effects ------------------------------------------------------------------------------
+
+_EFFECT_FUNCS = {
+    "cast_shadows": ("lunar_satnerf.scene.shadows", "ShadowCaster"),
+    "secondary_illumination": ("lunar_satnerf.scene.scattering", "FormFactors"),
+    "sensor_noise": ("lunar_satnerf.scene.noise", "apply_sensor_noise"),
+    "psf_blur": ("lunar_satnerf.scene.psf", "apply_psf"),
+    "attitude_jitter": ("lunar_satnerf.scene.sensors", "jitter_terms"),
+    "pointing_bias": ("lunar_satnerf.scene.sensors", "bias_camera"),
+}
+
+
+class _Computed(RuntimeError):
+    pass
+
+
+@pytest.fixture
+def booby_trapped(monkeypatch):
+    """Every effect's function raises if it is called."""
+    import importlib
+
+    for effect, (mod, name) in _EFFECT_FUNCS.items():
+        def trap(*a, _e=effect, **k):
+            raise _Computed(_e)
+        monkeypatch.setattr(importlib.import_module(mod), name, trap)
+
+
+def test_undeclared_effects_are_not_computed(tmp_path, booby_trapped):
+    out = simulate("large", tmp_path / "none", views=2, size=16, effects="")
+    ds = load_dataset(out)
+    assert ds.effects == [] and ds.effect_seconds == {}
+    assert ds.images[0].units == "I/F" and read_image(ds.images[0].image).dtype == np.float32
+
+
+@pytest.mark.parametrize("effect", sorted(_EFFECT_FUNCS))
+def test_a_declared_effect_is_computed(tmp_path, booby_trapped, effect):
+    # the trap proves the function above is the one that does the work
+    with pytest.raises(_Computed, match=effect):
+        simulate("polar", tmp_path / effect, views=2, size=16, effects=effect, scattering__patches=6)
+    assert not (tmp_path / effect).exists()                 # nothing half-written is left
+
+
+def test_pointing_bias_and_jitter_write_both_cameras(tmp_path):
+    out = simulate("large", tmp_path / "pj", views=2, size=32, effects="pointing_bias,attitude_jitter,psf_blur")
+    ds = load_dataset(out)
+    assert set(ds.effect_seconds) == {"pointing_bias", "attitude_jitter", "psf_blur"}
+    for i, rec in enumerate(ds.images):
+        true, given = ds.load_camera(i, true=True), ds.load_camera(i)
+        assert rec.true_camera is not None
+        p = ds.frame.to_body([0.0, 0.0, 0.0])
+        shift = np.linalg.norm(true.project(p) - given.project(p))
+        assert 0.05 < shift < 30.0        # a few pixels of pointing error
+        # the jittered true camera wobbles along the lines; the delivered one does not
+        assert json.loads(rec.true_camera.read_text()) != json.loads(rec.camera.read_text())
+
+
+def test_rpc_views(tmp_path):
+    out = simulate("large", tmp_path / "rpc", views=2, size=32, effects="", views__sensor="rpc")
+    ds = load_dataset(out)
+    assert ds.images[0].camera.name == "view_000_rpc.txt"
+    rpc, true = ds.load_camera(0), ds.load_camera(0, true=True)
+    assert rpc.kind == "rpc" and true.kind == "pushbroom"
+    p = ds.frame.to_body([[100.0, -50.0, 0.0], [-200.0, 150.0, 10.0]])
+    np.testing.assert_allclose(rpc.project(p), true.project(p), atol=0.05)
+
+
+# ---- hard cases -----------------------------------------------------------------------------
+
+def _psr_spec(effects, sun_el=0.5):
+    return {
+        "preset": "polar",
+        "effects": effects,
+        "terrain": {"craters": {"count": 0}, "roughness": {"rms_m": 0.0}},
+        "scattering": {"patches": 12},
+        "views": {"size_px": 40, "explicit": [
+            {"emission_deg": 0.0, "sun_elevation_deg": sun_el, "sun_azimuth_deg": 120.0},
+            {"emission_deg": 20.0, "azimuth_deg": 200.0, "sun_elevation_deg": sun_el, "sun_azimuth_deg": 300.0}]},
+    }
+
+
+def _floor_pixels(ds, i):
+    cam = ds.load_camera(i, true=True)
+    e, n = np.meshgrid(np.linspace(0.0, 120.0, 7), np.linspace(-100.0, 20.0, 7))
+    from dem import read_dem
+
+    dem = read_dem(ds.root / "truth" / "dem.tif")
+    lon, lat, _ = ds.frame.local_to_lonlat(np.stack([e.ravel(), n.ravel(), np.zeros(e.size)], -1))
+    h = dem.sample(lon, lat)
+    up = up_from_height(e.ravel(), n.ravel(), h, ds.frame.body.radius)
+    pix = cam.project(ds.frame.to_body(np.stack([e.ravel(), n.ravel(), up], -1)))
+    return pix.astype(int)
+
+
+def test_half_degree_sun_floor_without_and_with_scattered_light(tmp_path):
+    dark = load_dataset(simulate(_psr_spec(["cast_shadows"]), tmp_path / "dark"))
+    lit = load_dataset(simulate(_psr_spec(["cast_shadows", "secondary_illumination"]), tmp_path / "lit"))
+    for i in range(2):
+        pix = _floor_pixels(dark, i)
+        a, b = dark.load_image(i), lit.load_image(i)
+        assert np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+        fa, fb = a[pix[:, 1], pix[:, 0]], b[pix[:, 1], pix[:, 0]]
+        assert np.all(fa == 0.0)                       # exactly the (noise-free) floor of the detector
+        assert np.all(fb > 0.0) and fb.max() < 0.01    # faint light scattered by the sunlit rim
+        assert np.abs(a).max() > 1e-3                  # the sunlit terrain is lit in both
+        mask = read_image(dark.images[i].shadow_mask)
+        assert np.all(mask[pix[:, 1], pix[:, 0]] == 1)
+    with_noise = load_dataset(simulate(_psr_spec(["cast_shadows", "sensor_noise"]), tmp_path / "noisy"))
+    raw = read_image(with_noise.images[0].image)
+    pix = _floor_pixels(with_noise, 0)
+    floor = raw[pix[:, 1], pix[:, 0]].astype(float)
+    bias = 32.0
+    assert abs(floor.mean() - bias) < 3.0               # the noise floor: pedestal + read noise only
+
+
+def test_sixty_degree_emission_views(tmp_path):
+    spec = {"preset": "large", "effects": ["cast_shadows"],
+            "views": {"size_px": 32, "explicit": [
+                {"emission_deg": 60.0, "azimuth_deg": 90.0, "sun_elevation_deg": 30.0, "sun_azimuth_deg": 270.0},
+                {"emission_deg": 60.0, "azimuth_deg": 300.0, "sun_elevation_deg": 40.0, "sun_azimuth_deg": 120.0}]}}
+    ds = load_dataset(simulate(spec, tmp_path / "oblique"))
+    for i in range(2):
+        cam = ds.load_camera(i)
+        img = ds.load_image(i)
+        assert np.all(np.isfinite(img)) and (img > 0).mean() > 0.95
+        o, d = cam.rays(np.array([[16.0, 16.0]]))
+        up = ds.frame.to_body([0.0, 0.0, 1.0]) - ds.frame.to_body([0.0, 0.0, 0.0])
+        assert math.degrees(math.acos(-d[0] @ up)) == pytest.approx(60.0, abs=1.0)
+
+
+def test_a_camera_that_does_not_see_the_scene(tmp_path):
+    spec = {"preset": "large", "views": {"size_px": 16, "explicit": [
+        {"emission_deg": 10.0}, {"emission_deg": 5.0, "target_east_m": 5000.0}]}}
+    with pytest.raises(SceneSpecError, match=r"views.explicit\[1\]: the camera does not see the scene"):
+        simulate(spec, tmp_path / "blind")
+    assert not (tmp_path / "blind").exists()

@@ -63,22 +63,22 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 def left_jacobian_so3(omega) -> np.ndarray:
-    """Left Jacobian of SO(3) ``(3, 3)``: ``Exp(omega + d) ~ Exp(J_l d) Exp(omega)``.
+    """Left Jacobian of SO(3), ``(..., 3, 3)`` for rotation vectors ``(..., 3)``.
 
-    ``J_l = I + (1 - cos t) / t^2 [w]_x + (t - sin t) / t^3 [w]_x^2``, ``t = |omega|``, with
+    ``Exp(omega + d) ~ Exp(J_l d) Exp(omega)`` with
+    ``J_l = I + (1 - cos t) / t^2 [w]_x + (t - sin t) / t^3 [w]_x^2``, ``t = |omega|``, and
     Taylor coefficients for small ``t`` (Barfoot, *State Estimation for Robotics*, eq. 7.77).
+    The right Jacobian is ``J_l(-omega)``.
     """
     w = np.asarray(omega, dtype=np.float64)
-    t2 = float(w @ w)
-    t = math.sqrt(t2)
-    if t < 1e-4:
-        a = 0.5 - t2 / 24.0
-        b = 1.0 / 6.0 - t2 / 120.0
-    else:
-        a = (1.0 - math.cos(t)) / t2
-        b = (t - math.sin(t)) / (t2 * t)
+    t2 = np.sum(w * w, axis=-1)
+    t = np.sqrt(t2)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / (ts * ts))
+    b = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / (ts * ts * ts))
     k = _skew(w)
-    return np.eye(3) + a * k + b * (k @ k)
+    return np.eye(3) + a[..., None, None] * k + b[..., None, None] * (k @ k)
 
 
 def _as_sigmas(sigmas, n: int, name: str):
@@ -139,13 +139,35 @@ class Correction(abc.ABC):
     def corrected(self, params) -> Camera:
         """The corrected camera for parameters ``params`` ``(P,)``: a standard camera object."""
 
+    def _camera_at(self, params) -> Camera:
+        """:meth:`corrected`, remembering the last one: an iteration projects and linearises at
+        the same parameters, and building a camera (a pushbroom's tables) is not free."""
+        key = np.asarray(params, dtype=np.float64).tobytes()
+        cache = getattr(self, "_last", None)
+        if cache is not None and cache[0] == key:
+            return cache[1]
+        cam = self.corrected(params)
+        self._last = (key, cam)
+        return cam
+
     @abc.abstractmethod
     def fd_steps(self, params) -> np.ndarray:
         """Finite-difference step of each parameter, ``(P,)``, in its unit."""
 
     def project(self, params, xyz) -> np.ndarray:
-        """Pixels ``(n, 2)`` of body-fixed points ``(n, 3)`` through the corrected camera."""
-        return self.corrected(params).project(xyz)
+        """Pixels ``(n, 2)`` of body-fixed points ``(n, 3)`` through the corrected camera.
+
+        The last result is remembered (the adjustment evaluates a step, then linearises at the
+        same parameters and points); a copy is returned.
+        """
+        key = np.asarray(params, dtype=np.float64).tobytes()
+        xyz = np.asarray(xyz, dtype=np.float64)
+        cache = getattr(self, "_last_pix", None)
+        if cache is not None and cache[0] == key and cache[1].shape == xyz.shape and np.array_equal(cache[1], xyz):
+            return cache[2].copy()
+        pix = self._camera_at(params).project(xyz)
+        self._last_pix = (key, xyz.copy(), pix)
+        return pix.copy()
 
     def linearize(self, params, xyz):
         """``(pix (n, 2), d pix / d p (n, 2, P), d pix / d X (n, 2, 3))`` at ``params``.
@@ -156,8 +178,8 @@ class Correction(abc.ABC):
         """
         p = self._check_params(params)
         xyz = as_points(xyz)
-        cam = self.corrected(p)
-        pix = cam.project(xyz)
+        cam = self._camera_at(p)
+        pix = self.project(p, xyz)
         jx = camera_point_jacobian(cam, xyz)
         jp = np.empty(xyz.shape[:-1] + (2, self.n_params))
         steps = self.fd_steps(p)
@@ -344,8 +366,8 @@ class PushbroomPoseCorrection(Correction):
         xyz = as_points(xyz)
         shape = xyz.shape[:-1]
         xyz = xyz.reshape(-1, 3)
-        cam = self.corrected(p)
-        pix = cam.project(xyz)
+        cam = self._camera_at(p)
+        pix = self.project(p, xyz)
         jx = cam.jacobian(xyz)
         t = cam.line_time(np.where(np.isfinite(pix[:, 1]), pix[:, 1], cam.height / 2.0))
         rot = cam.attitude(t)  # (n, 3, 3) sensor to body
@@ -353,7 +375,7 @@ class PushbroomPoseCorrection(Correction):
         f = self._full(p)
         dt = t - cam.center_time
         a_tot = f[3:6][None, :] + dt[:, None] * f[9:12][None, :]
-        jr = np.stack([left_jacobian_so3(-a) for a in a_tot]) if np.any(a_tot) else np.eye(3)[None]
+        jr = left_jacobian_so3(-a_tot)
         jp = np.empty((xyz.shape[0], 2, self.n_params))
         jp[:, :, 0:3] = -jx
         jp[:, :, 3:6] = jx @ rot @ _skew(v) @ jr

@@ -50,6 +50,8 @@ __all__ = [
     "camera_consistency",
     "build_tracks",
     "match_images",
+    "guided_matches",
+    "correlation_points",
 ]
 
 log = logging.getLogger(__name__)
@@ -401,6 +403,171 @@ def camera_consistency(cam_a, cam_b, pa, pb, height_range, tolerance_px: float =
     return inl, info
 
 
+# ---- 4b. area-based matching guided by the cameras -----------------------------------------
+
+
+def _local_affine(cam_a, cam_b, pa, height):
+    """Predicted pixels ``(n, 2)`` in ``b`` of pixels ``pa`` of ``a`` seen on the surface at
+    ``height``, and the local map ``d pb / d pa`` ``(n, 2, 2)`` (central differences, 1 px)."""
+    n = pa.shape[0]
+    offs = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    q = pa[:, None, :] + offs[None]
+    o, d = cam_a.rays(q.reshape(-1, 2))
+    g = intersect_surface(o, d, cam_a.body, height)
+    qb = cam_b.project(g).reshape(n, 5, 2)
+    jac = np.stack([(qb[:, 1] - qb[:, 2]) / 2.0, (qb[:, 3] - qb[:, 4]) / 2.0], axis=-1)
+    return qb[:, 0], jac
+
+
+def guided_matches(img_a, mask_a, img_b, mask_b, cam_a, cam_b, pa, height_range, *, template_px: int = 10,
+                   search_px: float = 40.0, min_score: float = 0.7, min_margin: float = 0.05):
+    """Match pixels ``pa`` of image ``a`` in image ``b`` by normalised cross-correlation.
+
+    The cameras predict where ``b`` sees each pixel (on the surface at the middle of
+    ``height_range``) and the local affine map between the images there; the template of
+    ``(2 template_px + 1)^2`` pixels around ``pa`` is resampled into ``b``'s geometry (so
+    different viewing angles and scales correlate) and searched (OpenCV ``matchTemplate``,
+    ``TM_CCOEFF_NORMED``, insensitive to gain and offset) within ``search_px`` of the epipolar
+    segment between the lowest and highest height. A match needs a score of at least
+    ``min_score``, a lead of ``min_margin`` over the best score more than 3 pixels away
+    (repetitive texture), and a lit template and target; the peak is refined to sub-pixel by a
+    parabola through its neighbours.
+
+    Parameters
+    ----------
+    img_a, img_b : (H, W) uint8
+        Normalised images (:func:`normalize_image`).
+    mask_a, mask_b : (H, W) uint8
+        Their lit masks.
+    pa : (K, 2) float
+        Pixels of ``a`` to match (col, row).
+
+    Returns
+    -------
+    index : (M,) int
+        Which of ``pa`` matched.
+    pb : (M, 2) float
+        Their pixels in ``b``.
+    score : (M,) float
+        Correlation of each match.
+    """
+    import cv2
+
+    pa = as_pixels(pa).reshape(-1, 2)
+    none = (np.zeros(0, int), np.zeros((0, 2)), np.zeros(0))
+    if pa.shape[0] == 0:
+        return none
+    t = int(template_px)
+    h_lo, h_hi = float(height_range[0]), float(height_range[1])
+    qb, jac = _local_affine(cam_a, cam_b, pa, 0.5 * (h_lo + h_hi))
+    lo, hi = _epipolar_segments(cam_a, cam_b, pa, (h_lo, h_hi))
+    ok = np.all(np.isfinite(qb), axis=1) & np.all(np.isfinite(jac), axis=(1, 2))
+    ok &= np.all(np.isfinite(lo), axis=1) & np.all(np.isfinite(hi), axis=1)
+    det = np.linalg.det(np.where(ok[:, None, None], jac, np.eye(2)))
+    ok &= np.abs(det) > 1e-6
+    idx = np.nonzero(ok)[0]
+    if idx.size == 0:
+        return none
+    inv = np.linalg.inv(jac[idx])
+    u = np.arange(-t, t + 1, dtype=np.float64)
+    uu, vv = np.meshgrid(u, u)
+    grid = np.stack([uu.ravel(), vv.ravel()], axis=-1)  # template offsets in b, (T, 2)
+    src = pa[idx][:, None, :] + np.einsum("nij,tj->nti", inv, grid)  # where they are in a
+    rows, cols = src[..., 1] - 0.5, src[..., 0] - 0.5
+    from scipy.ndimage import map_coordinates
+
+    a_f = np.asarray(img_a, dtype=np.float64)
+    tmpl = map_coordinates(a_f, [rows.ravel(), cols.ravel()], order=1, mode="constant", cval=-1.0)
+    lit = map_coordinates((np.asarray(mask_a) > 0).astype(np.float64), [rows.ravel(), cols.ravel()], order=0,
+                          mode="constant", cval=0.0)
+    size = 2 * t + 1
+    tmpl = tmpl.reshape(idx.size, size, size)
+    lit = lit.reshape(idx.size, size, size)
+    hb, wb = img_b.shape
+    mb = np.asarray(mask_b) > 0
+    out_i, out_p, out_s = [], [], []
+    for k, i in enumerate(idx):
+        if lit[k].mean() < 0.9 or tmpl[k].min() < 0 or tmpl[k].std() < 2.0:
+            continue
+        seg = np.abs(hi[i] - lo[i]) / 2.0
+        mid = (lo[i] + hi[i]) / 2.0
+        half = np.ceil(seg + search_px).astype(int)
+        c0 = int(np.floor(mid[0] - 0.5)) - half[0] - t
+        r0 = int(np.floor(mid[1] - 0.5)) - half[1] - t
+        c1 = c0 + 2 * (half[0] + t) + 2
+        r1 = r0 + 2 * (half[1] + t) + 2
+        c0c, r0c, c1c, r1c = max(c0, 0), max(r0, 0), min(c1, wb), min(r1, hb)
+        if c1c - c0c < size + 2 or r1c - r0c < size + 2:
+            continue
+        region = img_b[r0c:r1c, c0c:c1c]
+        res = cv2.matchTemplate(region, np.round(tmpl[k]).astype(np.uint8), cv2.TM_CCOEFF_NORMED)
+        _, best, _, loc = cv2.minMaxLoc(res)
+        if not np.isfinite(best) or best < min_score:
+            continue
+        x, y = loc
+        far = res.copy()
+        far[max(y - 3, 0):y + 4, max(x - 3, 0):x + 4] = -1.0
+        if far.size and far.max() > best - min_margin:
+            continue
+        dx = dy = 0.0
+        if 0 < x < res.shape[1] - 1:
+            l_, c_, r_ = res[y, x - 1], res[y, x], res[y, x + 1]
+            den = l_ - 2 * c_ + r_
+            dx = 0.5 * (l_ - r_) / den if den < 0 else 0.0
+        if 0 < y < res.shape[0] - 1:
+            l_, c_, r_ = res[y - 1, x], res[y, x], res[y + 1, x]
+            den = l_ - 2 * c_ + r_
+            dy = 0.5 * (l_ - r_) / den if den < 0 else 0.0
+        pb = np.array([c0c + x + dx + t + 0.5, r0c + y + dy + t + 0.5])
+        rr, cc = int(pb[1]), int(pb[0])
+        if not (0 <= rr < hb and 0 <= cc < wb and mb[rr, cc]):
+            continue
+        out_i.append(i)
+        out_p.append(pb)
+        out_s.append(best)
+    if not out_i:
+        return none
+    return np.array(out_i), np.array(out_p), np.array(out_s)
+
+
+def correlation_points(img8, mask, max_points: int = 1000, min_distance: int = 10):
+    """Well-textured pixels ``(K, 2)`` for area-based matching, one per ``min_distance`` cell.
+
+    The Shi-Tomasi corner strength (smallest eigenvalue of the local structure tensor,
+    OpenCV ``cornerMinEigenVal``) is maximised in each cell of a ``min_distance`` grid over the
+    pixels whose whole ``2 min_distance + 1`` template is lit (the mask eroded by
+    ``min_distance``: the strongest corners are shadow edges, which move with the Sun); the
+    ``max_points`` strongest cells are kept, those weaker than a tenth of the median cell being
+    texture-free and dropped.
+    """
+    import cv2
+
+    img8 = np.asarray(img8)
+    k = 2 * int(min_distance) + 1
+    lit = cv2.erode((np.asarray(mask) > 0).astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    if not lit.any():
+        return np.zeros((0, 2))
+    resp = cv2.cornerMinEigenVal(img8, blockSize=5, ksize=3)
+    resp = np.where(lit, resp, -1.0)
+    c = max(int(min_distance), 2)
+    h, w = img8.shape
+    hh, ww = h // c, w // c
+    if hh == 0 or ww == 0:
+        return np.zeros((0, 2))
+    blocks = resp[: hh * c, : ww * c].reshape(hh, c, ww, c).transpose(0, 2, 1, 3).reshape(hh, ww, c * c)
+    arg = np.argmax(blocks, axis=-1)
+    best = np.take_along_axis(blocks, arg[..., None], axis=-1)[..., 0]
+    good = best > 0
+    if not good.any():
+        return np.zeros((0, 2))
+    good &= best >= 0.1 * np.median(best[good])
+    bi, bj = np.nonzero(good)
+    rows = bi * c + arg[bi, bj] // c
+    cols = bj * c + arg[bi, bj] % c
+    order = np.argsort(-best[bi, bj])[: int(max_points)]
+    return np.stack([cols[order], rows[order]], axis=-1).astype(np.float64) + 0.5
+
+
 # ---- 5. tracks ------------------------------------------------------------------------------
 
 
@@ -466,9 +633,15 @@ def build_tracks(n_features, pair_matches, features_pix):
 
 def match_images(images, cameras, height_range, *, max_features: int = 4000, ratio: float = 0.8,
                  tolerance_px: float = 3.0, max_offset_px: float = 500.0, min_overlap: float = 0.02,
-                 min_matches: int = 8, grid: int = 4, masks=None, pairs=None,
+                 min_matches: int = 8, grid: int = 4, masks=None, pairs=None, guided: bool = True,
+                 search_px: float = 40.0, template_px: int = 10, min_score: float = 0.7,
                  **normalize_options) -> TiePoints:
     """Tie points between all overlapping images (module docstring, steps 1-5).
+
+    Besides the SIFT descriptor matches, ``guided`` adds area-based matches
+    (:func:`guided_matches`) of corners of the first image of each pair: SIFT finds few
+    repeatable keypoints on smooth, shading-dominated terrain, where correlation guided by
+    the cameras still matches. Both kinds go through the same camera-consistency check.
 
     Parameters
     ----------
@@ -479,13 +652,13 @@ def match_images(images, cameras, height_range, *, max_features: int = 4000, rat
         Lowest and highest scene heights above the body's reference, metres; a margin for
         the cameras' height error belongs in it.
     max_features : int
-        Keypoints per image.
+        Keypoints per image (SIFT), and corners per image for the guided matching.
     ratio : float
         Lowe's ratio.
     tolerance_px : float
         Camera-consistency tolerance across the epipolar segment.
     max_offset_px : float
-        Largest pointing offset between two images that is searched.
+        Largest pointing offset between two images that is accepted.
     min_overlap : float
         Pairs whose footprints overlap less are not matched.
     min_matches : int
@@ -494,6 +667,9 @@ def match_images(images, cameras, height_range, *, max_features: int = 4000, rat
         Extra per-image masks (non-zero: usable), combined with the shadow mask.
     pairs : sequence of (a, b), optional
         The pairs to match instead of :func:`overlapping_pairs`.
+    guided, search_px, template_px, min_score
+        Area-based matching: on/off, search radius around the epipolar segment (the relative
+        pointing error it tolerates), template half-size, least correlation.
 
     Returns
     -------
@@ -514,12 +690,18 @@ def match_images(images, cameras, height_range, *, max_features: int = 4000, rat
         if len(shp) != 2 or (shp[1], shp[0]) != (cam.width, cam.height):
             raise ShapeError(f"image {i} has shape {shp} but its camera is {cam.width} x {cam.height} "
                              f"(wanted shape ({cam.height}, {cam.width}))")
-    feats = []
+    norm, feats, corners, nodes = [], [], [], []
     for i, im in enumerate(images):
-        m = None if masks is None or masks[i] is None else masks[i]
-        f = detect_features(im, mask=m, max_features=max_features, grid=grid, **normalize_options)
-        log.info("image %d: %d features", i, len(f))
+        img8, mask = normalize_image(im, **normalize_options)
+        if masks is not None and masks[i] is not None:
+            mask = mask * (np.asarray(masks[i]) > 0).astype(np.uint8)
+        norm.append((img8, mask))
+        f = detect_features(img8, mask=mask, max_features=max_features, grid=grid)
         feats.append(f)
+        c = correlation_points(img8, mask, max_features, template_px) if guided else np.zeros((0, 2))
+        corners.append(c)
+        nodes.append([f.pix, c])
+        log.info("image %d: %d SIFT features, %d corners", i, len(f), len(c))
     if pairs is None:
         cand = overlapping_pairs(cameras, height_range, min_overlap=min_overlap)
     else:
@@ -529,16 +711,32 @@ def match_images(images, cameras, height_range, *, max_features: int = 4000, rat
     for a, b, ov in cand:
         ia, ib = match_descriptors(feats[a].descriptors, feats[b].descriptors, ratio=ratio)
         n_desc = int(ia.size)
+        n_guided = 0
+        if guided and len(corners[a]):
+            gi, gpb, _ = guided_matches(norm[a][0], norm[a][1], norm[b][0], norm[b][1], cameras[a], cameras[b],
+                                        corners[a], height_range, template_px=template_px, search_px=search_px,
+                                        min_score=min_score)
+            if gi.size:
+                start = sum(len(x) for x in nodes[b])
+                nodes[b].append(gpb)
+                ia = np.concatenate([ia, len(feats[a]) + gi])
+                ib = np.concatenate([ib, start + np.arange(gi.size)])
+                n_guided = int(gi.size)
+        pix_a = np.concatenate(nodes[a])
+        pix_b = np.concatenate(nodes[b])
         info = {"offset_px": float("nan"), "parallax_px": float("nan")}
         if ia.size >= 3:
-            keep, info = camera_consistency(cameras[a], cameras[b], feats[a].pix[ia], feats[b].pix[ib],
-                                            height_range, tolerance_px=tolerance_px, max_offset_px=max_offset_px)
+            keep, info = camera_consistency(cameras[a], cameras[b], pix_a[ia], pix_b[ib], height_range,
+                                            tolerance_px=tolerance_px, max_offset_px=max_offset_px)
             ia, ib = ia[keep], ib[keep]
         if ia.size < min_matches:
             ia, ib = ia[:0], ib[:0]
         matches.append((a, b, ia, ib))
-        stats.append({"a": a, "b": b, "overlap": ov, "matches": n_desc, "geometric": int(ia.size), **info})
-        log.info("pair %d-%d: %d descriptor matches, %d consistent with the cameras", a, b, n_desc, ia.size)
-    ci, pi, pix, n_pts = build_tracks([len(f) for f in feats], matches, [f.pix for f in feats])
+        stats.append({"a": a, "b": b, "overlap": ov, "matches": n_desc, "guided": n_guided,
+                      "geometric": int(ia.size), **info})
+        log.info("pair %d-%d: %d descriptor and %d correlation matches, %d consistent with the cameras",
+                 a, b, n_desc, n_guided, ia.size)
+    node_pix = [np.concatenate(x) for x in nodes]
+    ci, pi, pix, n_pts = build_tracks([len(x) for x in node_pix], matches, node_pix)
     return TiePoints(cam_idx=ci, pt_idx=pi, pix=pix, n_points=n_pts, n_features=[len(f) for f in feats],
                      pairs=stats)

@@ -66,7 +66,12 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     g.add_argument("--tolerance-px", type=float, default=3.0,
                    help="camera-consistency tolerance across epipolar lines (default 3 px)")
     g.add_argument("--max-offset-px", type=float, default=500.0,
-                   help="largest pointing offset between two images searched (default 500 px)")
+                   help="largest pointing offset between two images accepted (default 500 px)")
+    g.add_argument("--search-px", type=float, default=40.0,
+                   help="correlation search radius around the predicted position: the relative pointing "
+                        "error it tolerates (default 40 px)")
+    g.add_argument("--no-correlation", action="store_true",
+                   help="SIFT descriptor matches only, no camera-guided correlation matches")
     g = p.add_argument_group("adjustment")
     g.add_argument("--loss", choices=("cauchy", "huber", "soft_l1", "linear"), default="cauchy",
                    help="robust loss (default cauchy)")
@@ -224,7 +229,7 @@ def run(args) -> int:
     for opt in ("max_features",):
         if getattr(args, opt) <= 0:
             raise UsageError(f"--{opt.replace('_', '-')} must be positive, got {getattr(args, opt)}")
-    for opt in ("ratio", "tolerance_px", "loss_scale_px", "prior_sigma_px", "max_offset_px"):
+    for opt in ("ratio", "tolerance_px", "loss_scale_px", "prior_sigma_px", "max_offset_px", "search_px"):
         v = getattr(args, opt)
         if not (math.isfinite(v) and v > 0):
             raise UsageError(f"--{opt.replace('_', '-')} must be a positive number, got {v}")
@@ -257,7 +262,8 @@ def run(args) -> int:
 
     log.info("matching tie points between %d images", len(images))
     tp = match_images(images, cameras, height_range, max_features=args.max_features, ratio=args.ratio,
-                      tolerance_px=args.tolerance_px, max_offset_px=args.max_offset_px)
+                      tolerance_px=args.tolerance_px, max_offset_px=args.max_offset_px, search_px=args.search_px,
+                      guided=not args.no_correlation)
     if tp.n_points == 0:
         raise UsageError(f"{ds.root}: no tie points found between the images (pairs tried: {len(tp.pairs)}); "
                          "check that the images overlap and that their cameras are roughly right")
@@ -320,7 +326,7 @@ def run(args) -> int:
             "n_height_anchors": int(n_anchor), "iterations": res.iterations, "outlier_rounds": res.outlier_rounds,
             "seconds_adjustment": res.seconds, "seconds_total": time.perf_counter() - t0,
             "options": {k: getattr(args, k) for k in (
-                "max_features", "ratio", "tolerance_px", "max_offset_px", "loss", "loss_scale_px", "prior_sigma_px",
+                "max_features", "ratio", "tolerance_px", "max_offset_px", "search_px", "no_correlation", "loss", "loss_scale_px", "prior_sigma_px",
                 "pointing_sigma_urad", "position_sigma_m", "drift", "focal", "affine", "fix", "no_altimetry", "suffix")},
             "height_range_m": list(height_range),
             "images": per_image,

@@ -12,6 +12,8 @@ from cameras.pinhole import PinholeCamera
 from cameras.rotations import axis_angle_to_matrix
 from cameras.tiepoints import (
     build_tracks,
+    correlation_points,
+    guided_matches,
     camera_consistency,
     detect_features,
     match_descriptors,
@@ -187,9 +189,9 @@ def test_match_images_end_to_end():
     true = _cams([(-6000, 0), (0, 0), (6000, 2000)])
     imgs = [render(c, rng) for c in true]
     cams = [true[0]] + [_perturb(c, 25.0, rng) for c in true[1:]]
-    tp = match_images(imgs, cams, (-60.0, 60.0), max_features=1500)
+    tp = match_images(imgs, cams, (-60.0, 60.0), max_features=1500, search_px=80.0)
     assert tp.n_points > 300 and tp.n_observations >= 2 * tp.n_points
-    assert len(tp.pairs) == 3 and all(p["geometric"] > 100 for p in tp.pairs)
+    assert len(tp.pairs) == 3 and all(p["geometric"] > 100 and p["guided"] > 50 for p in tp.pairs)
     assert tp.track_lengths().min() >= 2 and tp.track_lengths().max() == 3
     # every tie point is right: triangulated with the true cameras it reprojects to < 0.5 px
     x = triangulate(true, tp.cam_idx, tp.pt_idx, tp.pix)
@@ -199,6 +201,28 @@ def test_match_images_end_to_end():
     assert not np.any(_in_shadow(enu[np.all(np.isfinite(enu), axis=1)] - np.array([-20.0, -20.0, 0.0])))
     d = tp.to_dict()
     assert d["n_points"] == tp.n_points and len(d["n_features"]) == 3
+
+
+def test_guided_correlation_matches_to_a_tenth_of_a_pixel():
+    rng = np.random.default_rng(7)
+    true = _cams([(-7000, 0), (7000, 3000)])
+    (a8, am), (b8, bm) = (normalize_image(render(c, rng)) for c in true)
+    pts = correlation_points(a8, am, 400, 10)
+    assert len(pts) > 100
+    # every template is lit: none sits on a shadow edge
+    o, d = true[0].rays(pts)
+    assert not np.any(_in_shadow(FRAME.to_local(intersect_surface(o, d, true[0].body, 0.0))))
+    biased = _perturb(true[1], 20.0, rng)
+    idx, pb, score = guided_matches(a8, am, b8, bm, true[0], biased, pts, (-30.0, 30.0), search_px=30.0)
+    assert idx.size > 0.7 * len(pts) and np.all(score >= 0.7)
+    # the truth: the ground point of each pixel of a, seen by the true b
+    want = true[1].project(intersect_surface(*true[0].rays(pts[idx]), true[0].body, 0.0))
+    err = np.linalg.norm(pb - want, axis=1)
+    assert np.median(err) < 0.1 and np.percentile(err, 95) < 0.3
+    # without the search radius to cover the 20 px pointing error nothing correct is found
+    idx2, pb2, _ = guided_matches(a8, am, b8, bm, true[0], biased, pts, (-30.0, 30.0), search_px=5.0)
+    want2 = true[1].project(intersect_surface(*true[0].rays(pts[idx2]), true[0].body, 0.0))
+    assert np.sum(np.linalg.norm(pb2 - want2, axis=1) < 0.5) < 0.1 * len(pts)
 
 
 def test_match_images_bad_input():

@@ -84,7 +84,7 @@ def test_adjusted_path_names():
 def test_bundle_adjust_brings_a_simulated_dataset_below_half_a_pixel(tmp_path, capsys):
     ds = make_dataset(tmp_path / "ds")
     originals = {p.name: p.read_bytes() for p in (ds / "cameras").iterdir()}
-    rc = main(["bundle-adjust", str(ds), "--json", "-q"])
+    rc = main(["bundle-adjust", str(ds), "--json", "-q", "--max-features", "600"])
     out = capsys.readouterr().out
     assert rc == 0
     result = json.loads(out)
@@ -94,7 +94,7 @@ def test_bundle_adjust_brings_a_simulated_dataset_below_half_a_pixel(tmp_path, c
     assert report["converged"] is True
     assert report["rms_before_px"] > 2.0
     assert report["rms_after_px"] < 0.5
-    assert report["n_inliers"] > 0.95 * report["n_observations"] > 300
+    assert report["n_inliers"] > 0.95 * report["n_observations"] > 300, report["n_observations"]
     assert report["n_height_anchors"] > 10
     # the originals are untouched; corrected cameras beside them load and are nearer the truth
     for p in (ds / "cameras").iterdir():
@@ -112,7 +112,7 @@ def test_bundle_adjust_brings_a_simulated_dataset_below_half_a_pixel(tmp_path, c
     rc = main(["bundle-adjust", str(ds)])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "--overwrite" in err
-    rc = main(["bundle-adjust", str(ds), "--overwrite", "-q", "--fix", "v0", "--no-altimetry"])
+    rc = main(["bundle-adjust", str(ds), "--overwrite", "-q", "--fix", "v0", "--no-altimetry", "--max-features", "300"])
     assert rc == 0
     report2 = json.loads((ds / "bundle_adjust" / "bundle_report.json").read_text())
     assert report2["images"][0]["status"] == "fixed" and report2["n_height_anchors"] == 0
@@ -132,3 +132,23 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, args, message):
     assert rc == 2
     assert err.count("\n") == 1 and message in err
     assert not (ds / "bundle_adjust").exists()
+
+
+def test_bundle_adjust_on_the_scene_simulator(tmp_path, capsys):
+    """The simulator's pointing_bias dataset (pushbroom views from 50 km) comes out below 0.5 px."""
+    simulate = pytest.importorskip("lunar_satnerf.scene").simulate
+    ds = simulate("large", tmp_path / "sim", views=3, size=192, seed=3,
+                  effects=["cast_shadows", "sensor_noise", "pointing_bias"],
+                  # similar illumination: images under opposite suns share few matchable features
+                  views__sun__azimuth_deg=(200.0, 220.0), views__sun__elevation_deg=(40.0, 50.0))
+    rc = main(["bundle-adjust", str(ds), "--json", "-q"])
+    report = json.loads(capsys.readouterr().out)
+    assert rc == 0 and report["converged"]
+    assert report["rms_before_px"] > 1.0 and report["rms_after_px"] < 0.5
+    for img in report["images"]:
+        assert img["status"] == "adjusted"
+        cam = load_camera(img["adjusted_camera"])
+        assert cam.kind == "pushbroom" and not cam.correction.is_zero
+        # the block floats horizontally (heights are anchored on LOLA, positions are not), so
+        # the truth error drops towards the mean error of the block, not to zero
+        assert img["truth_error_after_px"] < img["truth_error_before_px"]

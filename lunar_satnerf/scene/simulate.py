@@ -102,6 +102,25 @@ def normalise_terrain(hf, frame, grid, relief_m, mean_height_m: float, iteration
     return hf
 
 
+def _normalise_and_relax(hf, frame, grid, spec: SceneSpec, rounds: int = 6):
+    """Normalise the relief, and where that steepened slopes past the angle of repose, relax
+    them again and renormalise (each round steepens less); the last step is a normalisation,
+    so the relief and mean are exact."""
+    from .terrain import HeightField, relax_slopes
+
+    t = spec.terrain
+    limit = math.tan(math.radians(t.max_slope_deg)) * hf.spacing * 1.02
+    for _ in range(rounds):
+        hf = normalise_terrain(hf, frame, grid, t.relief_m, t.mean_height_m)
+        h = hf.heights
+        if max(float(np.abs(np.diff(h, axis=0)).max()), float(np.abs(np.diff(h, axis=1)).max())) <= limit:
+            break
+        hf = HeightField(relax_slopes(h, hf.spacing, t.max_slope_deg), hf.east0, hf.north0, hf.spacing, hf.body)
+    else:
+        hf = normalise_terrain(hf, frame, grid, t.relief_m, t.mean_height_m)
+    return hf
+
+
 def _relief_estimate(spec: SceneSpec) -> float:
     t = spec.terrain
     if t.relief_m is not None:
@@ -177,7 +196,7 @@ def build_scene(spec: SceneSpec) -> BuiltScene:
                                 spec.resolution)
     posting = spec.output.dem_posting_m or spec.resolution
     grid = MapGrid.for_site(frame.lon, frame.lat, bounds, posting, body=MOON)
-    hf = normalise_terrain(hf, frame, grid, spec.terrain.relief_m, spec.terrain.mean_height_m)
+    hf = _normalise_and_relax(hf, frame, grid, spec)
     mean_albedo = spec.albedo.mean if spec.albedo.mean is not None else (1.0 if spec.reflectance.model == "hapke" else 0.12)
     albedo = build_albedo(spec.albedo, mean_albedo, hf.shape, hf.east0, hf.north0, hf.spacing, craters,
                           max(spec.extent_m), _rng(seed, _ALBEDO))

@@ -82,6 +82,9 @@ class HeightField:
         self.radius = float(body.radius)
         self._coeffs = ndimage.spline_filter(self.heights, order=3, mode="mirror")
         self._step = 1e-3  # finite-difference step, in cells
+        self._h_min = float(self.heights.min())
+        self._h_max = float(self.heights.max())
+        self._max_slope = None
 
     # ---- extent -----------------------------------------------------------------------------
     @property
@@ -97,11 +100,13 @@ class HeightField:
 
     @property
     def h_min(self) -> float:
-        return float(self.heights.min())
+        """Lowest node height, metres."""
+        return self._h_min
 
     @property
     def h_max(self) -> float:
-        return float(self.heights.max())
+        """Highest node height, metres."""
+        return self._h_max
 
     def east_coords(self) -> np.ndarray:
         return self.east0 + self.spacing * np.arange(self.heights.shape[1])
@@ -118,11 +123,14 @@ class HeightField:
 
     def max_slope(self) -> float:
         """An upper bound of ``|grad h|`` (node differences, with a 25 % margin for the spline)."""
+        if self._max_slope is not None:
+            return self._max_slope
         gy, gx = np.gradient(self.heights, self.spacing)
         dx = np.abs(np.diff(self.heights, axis=1)) / self.spacing
         dy = np.abs(np.diff(self.heights, axis=0)) / self.spacing
         bound = max(float(np.hypot(gx, gy).max()), float(dx.max(initial=0.0)), float(dy.max(initial=0.0)))
-        return 1.25 * bound * math.sqrt(2.0)
+        self._max_slope = 1.25 * bound * math.sqrt(2.0)
+        return self._max_slope
 
     # ---- evaluation -------------------------------------------------------------------------
     def _index(self, e, n):

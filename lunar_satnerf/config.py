@@ -1,0 +1,375 @@
+"""Configuration of a field: what to build and how to train it.
+
+A :class:`FieldConfig` groups five frozen dataclasses, each documented field by field (the
+``doc`` metadata of each field; :func:`describe_fields` lists them for ``--help``):
+
+* :class:`EncodingConfig` - the input encoding (``pe``, ``rff``, ``hash``, ``planar``, ``none``);
+* :class:`NetworkConfig` - MLP widths, depths, activations, density activation;
+* :class:`SamplingConfig` - samples per ray, hierarchical or occupancy-grid sampling;
+* :class:`TrainConfig` - iterations, batch, learning-rate schedule, logging, checkpoints;
+* ``options`` - the model's own options dataclass (:class:`DensityOptions` for the density
+  models; a model registered in :mod:`lunar_satnerf.models.registry` names its own class).
+
+A configuration is derived, never copied: :func:`make_config` starts from the defaults of these
+classes (the one base configuration), applies the model's defaults from the registry, then the
+quality preset's changes (:data:`QUALITY_CHANGES`), then the caller's overrides. Every change is
+a flat ``name=value``; each name belongs to exactly one section, so
+``make_config("snerf", "draft", hidden=64, kind="hash")`` needs no nesting.
+
+>>> cfg = make_config("snerf", "draft", hidden=32)
+>>> cfg.network.hidden, cfg.quality
+(32, 'draft')
+>>> make_config("snerf", colour=3)
+Traceback (most recent call last):
+...
+lunar_satnerf.errors.ConfigError: unknown option 'colour' for model 'snerf'; ...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import ConfigError
+
+__all__ = [
+    "EncodingConfig",
+    "NetworkConfig",
+    "SamplingConfig",
+    "TrainConfig",
+    "DensityOptions",
+    "FieldConfig",
+    "QUALITIES",
+    "QUALITY_CHANGES",
+    "make_config",
+    "describe_fields",
+    "SECTIONS",
+]
+
+
+def _f(default, doc: str, choices=None):
+    """A dataclass field with its documentation (and allowed values) as metadata."""
+    meta = {"doc": doc}
+    if choices is not None:
+        meta["choices"] = tuple(choices)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class EncodingConfig:
+    """Input encoding of scene points (see :mod:`lunar_satnerf.encodings`)."""
+
+    kind: str = _f("pe", "encoding of points: NeRF positional encoding, Gaussian random Fourier features, "
+                          "multi-resolution hash grid, planar (east, north) grid + height encoding, or none",
+                   ("pe", "rff", "hash", "planar", "none"))
+    pe_frequencies: int = _f(10, "octaves L of the positional encoding")
+    rff_features: int = _f(128, "number of Gaussian random Fourier features (output is twice this)")
+    rff_sigma: float = _f(6.0, "standard deviation of the random Fourier frequencies, cycles per box size")
+    hash_levels: int = _f(16, "levels of the hash grid")
+    hash_features: int = _f(2, "features per hash-grid level")
+    hash_log2_size: int = _f(19, "log2 of the hash-table entries per level")
+    hash_base_resolution: int = _f(16, "cells per box side of the coarsest hash-grid level")
+    hash_max_resolution: int = _f(2048, "cells per box side of the finest hash-grid level")
+    planar_levels: int = _f(8, "levels of the planar grid")
+    planar_features: int = _f(4, "features per planar-grid level")
+    planar_base_resolution: int = _f(16, "cells per box side of the coarsest planar level")
+    planar_max_resolution: int = _f(512, "cells per box side of the finest planar level")
+    height_frequencies: int = _f(6, "octaves of the positional encoding of height beside the planar grid")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The MLPs: a density trunk and the model's heads (see :mod:`lunar_satnerf.activations`)."""
+
+    hidden: int = _f(128, "width of the trunk's hidden layers")
+    layers: int = _f(4, "hidden layers of the trunk")
+    skips: tuple = _f((4,), "trunk layers that see the encoded input again (NeRF's skip connection)")
+    feature_dim: int = _f(32, "width of the feature vector the trunk passes to the heads")
+    head_hidden: int = _f(64, "width of the heads' hidden layer")
+    activation: str = _f("relu", "hidden-layer activation", ("relu", "gaussian"))
+    gaussian_scale: float = _f(0.1, "scale s of the Gaussian activation exp(-x^2 / (2 s^2))")
+    density_activation: str = _f("softplus", "map from the trunk's output to density: softplus or a clamped "
+                                              "truncated exp", ("softplus", "trunc_exp"))
+    direction_frequencies: int = _f(4, "octaves of the encoding of view and sun directions in the heads")
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """Where rays are sampled (see :mod:`lunar_satnerf.sampling`)."""
+
+    sampler: str = _f("auto", "hierarchical (stratified + importance) or occupancy-grid skipping; auto picks "
+                               "occupancy for hash-grid models", ("auto", "hierarchical", "occupancy"))
+    n_coarse: int = _f(48, "stratified samples per ray")
+    n_fine: int = _f(32, "importance samples per ray (hierarchical sampler)")
+    perturb: bool = _f(True, "jitter samples inside their intervals while training")
+    opaque_floor: bool = _f(True, "stop the light left at the bottom of the altitude slab (terrain is opaque)")
+    occupancy_resolution: tuple = _f((64, 64, 32), "cells (east, north, up) of the occupancy grid")
+    occupancy_threshold: float = _f(0.01, "opacity per sample step below which a cell counts as empty")
+    occupancy_update_every: int = _f(16, "training steps between occupancy-grid refreshes")
+    solar_samples: int = _f(32, "samples on each solar-correction ray")
+    eval_rays: int = _f(4096, "rays per chunk when rendering without gradients")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The optimisation (see :mod:`lunar_satnerf.train`)."""
+
+    iters: int = _f(3000, "training steps (the learning-rate schedule spans them)")
+    batch_rays: int = _f(1024, "rays per step, drawn uniformly across all training images")
+    lr: float = _f(5e-3, "peak learning rate of Adam")
+    lr_final: float = _f(5e-4, "learning rate at the last step (exponential decay from lr)")
+    lr_warmup: int = _f(50, "steps of linear learning-rate warm-up")
+    grid_lr_scale: float = _f(4.0, "learning-rate multiplier of grid-encoding tables")
+    adam_eps: float = _f(1e-12, "epsilon of Adam (small, as grid tables need)")
+    grad_clip: float = _f(0.0, "clip the gradient norm to this value (0: off)")
+    log_every: int = _f(25, "steps between history records / progress-bar updates")
+    checkpoint_every: int = _f(500, "steps between checkpoints (when a checkpoint path is given)")
+    max_rays_per_image: int = _f(0, "use at most this many random pixels of each image (0: all)")
+
+
+@dataclass(frozen=True)
+class DensityOptions:
+    """Options of the density models (``nerf``, ``rff``, ``gaussnerf``, ``snerf``, ``satnerf``)."""
+
+    shading: str = _f("learned", "learned: radiance is the heads' output; or a reflectance model "
+                                 "(lunar-lambert, lommel-seeliger, lambert) whose angles come from the density "
+                                 "gradient's normal, times a learned albedo",
+                      ("learned", "lunar-lambert", "lommel-seeliger", "lambert"))
+    sun_visibility: str = _f("auto", "sun-visibility head s(x, sun): auto turns it on when the dataset declares "
+                                     "cast shadows (or declares no effects)", ("auto", "on", "off"))
+    ambient: bool = _f(True, "ambient term a(sun) (light scattered by the terrain) in shadows")
+    solar_weight: float = _f(0.05, "weight of the solar-correction loss (satnerf; 0 turns it off)")
+    solar_fraction: float = _f(0.25, "share of the batch whose surface points cast a solar-correction ray")
+    beta_min: float = _f(0.05, "floor of the per-ray uncertainty beta (satnerf)")
+    image_embedding: int = _f(4, "size of the per-image embedding of the uncertainty head (satnerf)")
+    normal_eps: float = _f(1e-6, "floor of the density-gradient norm when a normal is taken from it")
+
+
+#: the sections of a configuration, in order
+SECTIONS = ("encoding", "network", "sampling", "train", "options")
+_SECTION_CLASSES = {"encoding": EncodingConfig, "network": NetworkConfig, "sampling": SamplingConfig,
+                    "train": TrainConfig}
+
+QUALITIES = ("draft", "standard", "fine")
+
+#: each quality preset as flat changes to the base configuration (``standard`` is the base)
+QUALITY_CHANGES = {
+    "draft": {"iters": 1000, "n_coarse": 32, "n_fine": 16, "batch_rays": 512},
+    "standard": {},
+    "fine": {"iters": 12000, "n_coarse": 96, "n_fine": 64, "batch_rays": 2048, "lr_final": 2e-4},
+}
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    """Everything that defines a field and its training.
+
+    Attributes
+    ----------
+    model:
+        A name of :data:`lunar_satnerf.models.registry.MODELS`.
+    quality:
+        The preset it was derived with (``draft``, ``standard``, ``fine``).
+    encoding, network, sampling, train:
+        The sections (see their classes).
+    options:
+        The model's options dataclass instance.
+    seed:
+        Seed of parameter initialisation, ray batching and sample jitter.
+    """
+
+    model: str
+    quality: str = "standard"
+    encoding: EncodingConfig = field(default_factory=EncodingConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    options: Any = field(default_factory=DensityOptions)
+    seed: int = 0
+
+    # ---- derived values -------------------------------------------------------------------
+    @property
+    def sampler(self) -> str:
+        """The sampler in use (``auto`` resolved: occupancy for hash-grid encodings)."""
+        s = self.sampling.sampler
+        if s == "auto":
+            return "occupancy" if self.encoding.kind == "hash" else "hierarchical"
+        return s
+
+    def with_changes(self, **changes) -> "FieldConfig":
+        """A copy with flat ``name=value`` changes applied (see :func:`make_config`)."""
+        return _apply(self, changes)
+
+    # ---- serialisation --------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Nested plain values (JSON- and ``torch.load(weights_only=True)``-safe)."""
+        out = {"model": self.model, "quality": self.quality, "seed": self.seed}
+        for name in SECTIONS:
+            sec = getattr(self, name)
+            out[name] = {f.name: _plain(getattr(sec, f.name)) for f in dataclasses.fields(sec)}
+        out["options_class"] = f"{type(self.options).__module__}:{type(self.options).__qualname__}"
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FieldConfig":
+        """Inverse of :meth:`to_dict` (unknown keys raise :class:`ConfigError`)."""
+        try:
+            opts_cls = _import(d["options_class"])
+            kwargs = {}
+            for name in SECTIONS:
+                sec_cls = opts_cls if name == "options" else _SECTION_CLASSES[name]
+                vals = dict(d.get(name, {}))
+                known = {f.name: f for f in dataclasses.fields(sec_cls)}
+                unknown = sorted(set(vals) - set(known))
+                if unknown:
+                    raise ConfigError(f"configuration section {name!r} has unknown key {unknown[0]!r}; "
+                                      "was it written by a newer version?")
+                kwargs[name] = sec_cls(**{k: _coerce(known[k], v) for k, v in vals.items()})
+            return cls(model=str(d["model"]), quality=str(d.get("quality", "standard")), seed=int(d.get("seed", 0)),
+                       **kwargs)
+        except KeyError as exc:
+            raise ConfigError(f"configuration dict lacks key {exc.args[0]!r}") from None
+
+
+def _plain(v):
+    if isinstance(v, tuple):
+        return list(v)
+    return v
+
+
+def _coerce(f: dataclasses.Field, value):
+    """Bring ``value`` to the type of field ``f``'s default (lists -> tuples, ints -> floats)."""
+    default = f.default
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"option {f.name!r} wants a list of numbers, got {value!r}")
+        return tuple(value)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"option {f.name!r} wants true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+            raise ConfigError(f"option {f.name!r} wants an integer, got {value!r}")
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"option {f.name!r} wants a number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"option {f.name!r} wants a string, got {value!r}")
+        choices = f.metadata.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"option {f.name!r} must be one of {', '.join(choices)}; got {value!r}")
+        return value
+    return value
+
+
+def _import(path: str):
+    module, _, name = path.partition(":")
+    try:
+        obj = importlib.import_module(module)
+        for part in name.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"cannot import {path!r} ({exc})") from None
+    return obj
+
+
+def _owners(cfg: FieldConfig) -> dict[str, tuple[str, dataclasses.Field]]:
+    owners = {}
+    for name in SECTIONS:
+        for f in dataclasses.fields(getattr(cfg, name)):
+            if f.name in owners:
+                raise ConfigError(f"option name {f.name!r} is defined in both {owners[f.name][0]!r} and {name!r}; "
+                                  "option names must be unique across sections")
+            owners[f.name] = (name, f)
+    return owners
+
+
+def _apply(cfg: FieldConfig, changes: dict) -> FieldConfig:
+    if not changes:
+        return cfg
+    owners = _owners(cfg)
+    per_section: dict[str, dict] = {}
+    top = {}
+    for key, value in changes.items():
+        if key == "seed":
+            top["seed"] = _coerce(dataclasses.field(default=0), value) if not isinstance(value, bool) else value
+            if isinstance(top["seed"], bool):
+                raise ConfigError(f"seed must be an integer, got {value!r}")
+            continue
+        if key not in owners:
+            close = difflib.get_close_matches(key, list(owners) + ["seed"], n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise ConfigError(f"unknown option {key!r} for model {cfg.model!r}{hint} (see describe_fields())")
+        section, f = owners[key]
+        per_section.setdefault(section, {})[key] = _coerce(f, value)
+    kwargs = {name: dataclasses.replace(getattr(cfg, name), **vals) for name, vals in per_section.items()}
+    out = dataclasses.replace(cfg, **kwargs, **top)
+    _validate(out)
+    return out
+
+
+def _validate(cfg: FieldConfig) -> None:
+    """Range checks that the types alone do not give."""
+    positive = {
+        "pe_frequencies": (cfg.encoding.pe_frequencies, 0), "rff_features": (cfg.encoding.rff_features, 1),
+        "hidden": (cfg.network.hidden, 1), "layers": (cfg.network.layers, 0),
+        "feature_dim": (cfg.network.feature_dim, 1), "head_hidden": (cfg.network.head_hidden, 1),
+        "n_coarse": (cfg.sampling.n_coarse, 1), "n_fine": (cfg.sampling.n_fine, 0),
+        "iters": (cfg.train.iters, 1), "batch_rays": (cfg.train.batch_rays, 1),
+        "log_every": (cfg.train.log_every, 1), "checkpoint_every": (cfg.train.checkpoint_every, 1),
+        "occupancy_update_every": (cfg.sampling.occupancy_update_every, 1),
+        "solar_samples": (cfg.sampling.solar_samples, 1), "eval_rays": (cfg.sampling.eval_rays, 1),
+        "max_rays_per_image": (cfg.train.max_rays_per_image, 0), "lr_warmup": (cfg.train.lr_warmup, 0),
+    }
+    for name, (value, lo) in positive.items():
+        if value < lo:
+            raise ConfigError(f"option {name!r} must be >= {lo}, got {value}")
+    for name, value in (("lr", cfg.train.lr), ("lr_final", cfg.train.lr_final),
+                        ("rff_sigma", cfg.encoding.rff_sigma), ("gaussian_scale", cfg.network.gaussian_scale),
+                        ("grid_lr_scale", cfg.train.grid_lr_scale), ("adam_eps", cfg.train.adam_eps)):
+        if not value > 0:
+            raise ConfigError(f"option {name!r} must be > 0, got {value}")
+    if len(cfg.sampling.occupancy_resolution) != 3 or min(cfg.sampling.occupancy_resolution) < 1:
+        raise ConfigError(f"occupancy_resolution must be three positive integers, got "
+                          f"{cfg.sampling.occupancy_resolution}")
+    if cfg.train.grad_clip < 0:
+        raise ConfigError(f"grad_clip must be >= 0, got {cfg.train.grad_clip}")
+
+
+def make_config(model: str = "snerf", quality: str = "standard", **overrides) -> FieldConfig:
+    """The configuration of ``model`` at ``quality``, with ``overrides`` applied last.
+
+    Order: base defaults -> the model's registry defaults -> :data:`QUALITY_CHANGES` of
+    ``quality`` -> ``overrides``. Raises :class:`ConfigError` for an unknown model, quality or
+    option name (with the closest names), or a value of the wrong type or range.
+    """
+    from .models.registry import get_spec
+
+    if quality not in QUALITY_CHANGES:
+        raise ConfigError(f"unknown quality {quality!r}; use one of {', '.join(QUALITIES)}")
+    spec = get_spec(model)
+    base = FieldConfig(model=model, quality=quality, options=spec.options_class()())
+    cfg = _apply(base, dict(spec.defaults))
+    cfg = _apply(cfg, {k: v for k, v in QUALITY_CHANGES[quality].items() if k in _owners(cfg)})
+    cfg = _apply(cfg, dict(spec.quality.get(quality, {})))
+    return _apply(cfg, overrides)
+
+
+def describe_fields(model: str = "snerf") -> dict[str, dict]:
+    """``{name: {"section", "default", "doc", "choices"}}`` for every option of ``model``.
+
+    What a command-line ``--help`` or a configuration file reference prints.
+    """
+    cfg = make_config(model)
+    out = {}
+    for name, (section, f) in _owners(cfg).items():
+        out[name] = {"section": section, "default": _plain(getattr(getattr(cfg, section), name)),
+                     "doc": f.metadata.get("doc", ""), "choices": list(f.metadata.get("choices", ()))}
+    return out

@@ -1,0 +1,303 @@
+"""Input encodings of scene points for the field's MLPs.
+
+Every encoding is an :class:`torch.nn.Module` that maps points ``u`` of shape ``(N, 3)`` in the
+unit cube ``[0, 1]^3`` (the scene box, see :class:`UnitBox`) to features ``(N, out_dim)``:
+
+============ ===================================================================================
+``pe``       NeRF positional encoding ``[p, sin(2^k pi p), cos(2^k pi p)]``, ``k < L``, of
+             ``p = 2u - 1`` (Mildenhall et al. 2020)
+``rff``      Gaussian random Fourier features ``[cos(2 pi B u), sin(2 pi B u)]``, rows of
+             ``B ~ N(0, sigma^2 I)``, sigma = 6 by default (Tancik et al. 2020)
+``hash``     multi-resolution hash grid, trilinear, in plain PyTorch (Mueller et al. 2022)
+``planar``   dense multi-resolution grids over (east, north), bilinear, concatenated with a small
+             positional encoding of height: suits 2.5-D terrain, whose variation is mostly lateral
+``none``     ``p = 2u - 1`` itself
+============ ===================================================================================
+
+The hash grid follows Instant-NGP: level ``l`` has resolution
+``N_l = floor(N_min b^l)`` with ``b = exp((ln N_max - ln N_min) / (L - 1))``; a level with at
+most ``T`` vertices is indexed densely, others by the spatial hash
+``(i * 1) xor (j * 2654435761) xor (k * 805459861) mod T`` (the primes of the Instant-NGP
+paper, section 3); table entries start uniform in ``[-1e-4, 1e-4]``.
+
+>>> import torch
+>>> enc = PositionalEncoding(n_frequencies=2)
+>>> enc.out_dim
+15
+>>> enc(torch.full((1, 3), 0.5))[0, :3].tolist()  # the centre of the box is p = 0
+[0.0, 0.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .errors import ConfigError
+
+__all__ = [
+    "UnitBox",
+    "PositionalEncoding",
+    "FourierFeatures",
+    "HashGrid",
+    "PlanarGrid",
+    "IdentityEncoding",
+    "frequency_encoding",
+    "make_encoding",
+    "ENCODINGS",
+]
+
+ENCODINGS = ("pe", "rff", "hash", "planar", "none")
+
+# Instant-NGP's hashing primes (Mueller et al. 2022, eq. 4); the first is 1 so the x axis stays coherent.
+_PRIMES = (1, 2654435761, 805459861)
+
+
+class UnitBox(nn.Module):
+    """Affine map of normalised scene points into the unit cube, per axis.
+
+    ``u = (x - lo) / (hi - lo)``, ``x`` of shape ``(..., 3)``; ``lo``, ``hi`` are buffers (the
+    box of :attr:`lunar_satnerf.rays.SceneNormalization.box`). The per-axis map lets a flat
+    terrain slab use the encodings' full range along its thin height axis.
+    """
+
+    def __init__(self, lo, hi):
+        super().__init__()
+        lo = torch.as_tensor(lo, dtype=torch.float32).reshape(3)
+        hi = torch.as_tensor(hi, dtype=torch.float32).reshape(3)
+        if not bool(torch.all(hi > lo)):
+            raise ConfigError(f"box corners must satisfy lo < hi on every axis, got lo={lo.tolist()}, hi={hi.tolist()}")
+        self.register_buffer("lo", lo)
+        self.register_buffer("inv_size", 1.0 / (hi - lo))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.lo) * self.inv_size
+
+
+def frequency_encoding(p: torch.Tensor, n_frequencies: int, include_input: bool = True) -> torch.Tensor:
+    """``[p, sin(2^k pi p), cos(2^k pi p)]`` for ``k < n_frequencies``, over the last axis.
+
+    ``p`` ``(..., D)`` -> ``(..., D (include_input + 2 n_frequencies))``, sines of all
+    frequencies first, then cosines.
+    """
+    if n_frequencies == 0:
+        return p if include_input else p[..., :0]
+    freqs = (2.0 ** torch.arange(n_frequencies, dtype=p.dtype, device=p.device)) * math.pi
+    ang = (p[..., None, :] * freqs[:, None]).flatten(-2)
+    parts = [torch.sin(ang), torch.cos(ang)]
+    if include_input:
+        parts.insert(0, p)
+    return torch.cat(parts, dim=-1)
+
+
+class PositionalEncoding(nn.Module):
+    """NeRF positional encoding of ``p = 2u - 1`` with ``n_frequencies`` octaves.
+
+    ``out_dim = 3 (include_input + 2 n_frequencies)``.
+    """
+
+    def __init__(self, n_frequencies: int = 10, include_input: bool = True, in_dim: int = 3):
+        super().__init__()
+        if n_frequencies < 0:
+            raise ConfigError(f"pe_frequencies must be >= 0, got {n_frequencies}")
+        self.n_frequencies = int(n_frequencies)
+        self.include_input = bool(include_input)
+        self.out_dim = in_dim * (int(include_input) + 2 * self.n_frequencies)
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        return frequency_encoding(2.0 * u - 1.0, self.n_frequencies, self.include_input)
+
+
+class FourierFeatures(nn.Module):
+    """Gaussian random Fourier features ``[cos(2 pi B u), sin(2 pi B u)]`` of ``u`` in [0, 1]^3.
+
+    ``B`` ``(n_features, 3)`` has i.i.d. ``N(0, sigma^2)`` entries drawn from a generator seeded
+    with ``seed`` and is a buffer (saved with the model, never trained). ``out_dim = 2
+    n_features`` (+ 3 with ``include_input``).
+    """
+
+    def __init__(self, n_features: int = 256, sigma: float = 6.0, seed: int = 0, include_input: bool = False,
+                 in_dim: int = 3):
+        super().__init__()
+        if n_features < 1 or not sigma > 0:
+            raise ConfigError(f"rff_features must be >= 1 and rff_sigma > 0, got {n_features}, {sigma}")
+        g = torch.Generator().manual_seed(int(seed))
+        self.register_buffer("B", torch.randn(int(n_features), in_dim, generator=g) * float(sigma))
+        self.include_input = bool(include_input)
+        self.out_dim = 2 * int(n_features) + (in_dim if include_input else 0)
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        ang = (2.0 * math.pi) * (u @ self.B.T)
+        parts = [torch.cos(ang), torch.sin(ang)]
+        if self.include_input:
+            parts.insert(0, 2.0 * u - 1.0)
+        return torch.cat(parts, dim=-1)
+
+
+def _level_resolutions(levels: int, base: int, finest: int) -> list[int]:
+    if levels < 1 or base < 1 or finest < base:
+        raise ConfigError(f"a multi-resolution grid needs levels >= 1 and 1 <= base resolution <= max resolution, "
+                          f"got levels={levels}, base={base}, max={finest}")
+    if levels == 1:
+        return [int(base)]
+    b = math.exp((math.log(finest) - math.log(base)) / (levels - 1))
+    return [int(math.floor(base * b**lvl + 1e-9)) for lvl in range(levels)]
+
+
+class HashGrid(nn.Module):
+    """Multi-resolution hash encoding (Instant-NGP), trilinear, plain PyTorch.
+
+    Parameters
+    ----------
+    levels, features:
+        ``L`` levels of ``F`` features each; ``out_dim = L F``.
+    log2_size:
+        ``T = 2^log2_size`` table entries per level (levels with fewer vertices use fewer).
+    base_resolution, max_resolution:
+        ``N_min``, ``N_max``: cells per unit of the coarsest and finest level.
+
+    All levels are gathered from one table with per-level offsets, so a forward pass is one
+    embedding lookup of ``N x L x 8`` rows; corner hashes are formed per axis and combined by
+    broadcasting, so no ``(N, L, 8, 3)`` index tensor is built.
+    """
+
+    def __init__(self, levels: int = 16, features: int = 2, log2_size: int = 19, base_resolution: int = 16,
+                 max_resolution: int = 2048, seed: int = 0):
+        super().__init__()
+        if features < 1 or not 4 <= log2_size <= 26:
+            raise ConfigError(f"hash_features must be >= 1 and hash_log2_size in [4, 26], got {features}, {log2_size}")
+        res = _level_resolutions(levels, base_resolution, max_resolution)
+        t = 2 ** int(log2_size)
+        sizes, dense, offsets = [], [], [0]
+        for n in res:
+            verts = (n + 1) ** 3
+            dense.append(verts <= t)
+            sizes.append(min(verts, t))
+            offsets.append(offsets[-1] + sizes[-1])
+        self.levels, self.features, self.out_dim = len(res), int(features), len(res) * int(features)
+        self.n_dense = int(sum(dense))  # resolutions grow with the level, so dense levels come first
+        self.table_size = t
+        self.register_buffer("resolution", torch.tensor(res, dtype=torch.float32), persistent=False)
+        self.register_buffer("stride", torch.tensor([n + 1 for n in res], dtype=torch.int64), persistent=False)
+        self.register_buffer("offset", torch.tensor(offsets[:-1], dtype=torch.int64), persistent=False)
+        g = torch.Generator().manual_seed(int(seed))
+        self.table = nn.Parameter((torch.rand(offsets[-1], int(features), generator=g) * 2.0 - 1.0) * 1e-4)
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        n = u.shape[0]
+        u = u.clamp(0.0, 1.0)
+        pos = u[:, None, :] * self.resolution[None, :, None]            # (N, L, 3)
+        cell = torch.floor(pos).clamp(max=self.resolution[None, :, None] - 1)
+        frac = pos - cell                                                 # (N, L, 3), differentiable
+        ci = cell.to(torch.int64)
+        idx = torch.empty(n, self.levels, 2, 2, 2, dtype=torch.int64, device=u.device)
+        nd = self.n_dense
+        if nd:  # dense levels: i + j (N+1) + k (N+1)^2
+            c = ci[:, :nd]
+            s = self.stride[None, :nd]
+            ix = torch.stack([c[..., 0], c[..., 0] + 1], dim=-1)
+            iy = torch.stack([c[..., 1], c[..., 1] + 1], dim=-1) * s[..., None]
+            iz = torch.stack([c[..., 2], c[..., 2] + 1], dim=-1) * (s * s)[..., None]
+            idx[:, :nd] = ix[:, :, :, None, None] + iy[:, :, None, :, None] + iz[:, :, None, None, :]
+        if nd < self.levels:  # hashed levels: xor of coordinate-times-prime, modulo T = 2^k
+            c = ci[:, nd:]
+            hx = torch.stack([c[..., 0], c[..., 0] + 1], dim=-1) * _PRIMES[0]
+            hy = torch.stack([c[..., 1], c[..., 1] + 1], dim=-1) * _PRIMES[1]
+            hz = torch.stack([c[..., 2], c[..., 2] + 1], dim=-1) * _PRIMES[2]
+            h = torch.bitwise_xor(torch.bitwise_xor(hx[:, :, :, None, None], hy[:, :, None, :, None]),
+                                  hz[:, :, None, None, :])
+            idx[:, nd:] = torch.bitwise_and(h, self.table_size - 1)
+        idx = idx.reshape(n, self.levels, 8) + self.offset[None, :, None]
+        w = [torch.stack([1.0 - frac[..., a], frac[..., a]], dim=-1) for a in range(3)]
+        weight = (w[0][:, :, :, None, None] * w[1][:, :, None, :, None] * w[2][:, :, None, None, :]).reshape(
+            n * self.levels, 1, 8)
+        # index_select's backward is a scatter-add (no sort, unlike embedding's)
+        vals = self.table.index_select(0, idx.reshape(-1)).reshape(n * self.levels, 8, self.features)
+        return torch.bmm(weight, vals).reshape(n, self.out_dim)
+
+
+class PlanarGrid(nn.Module):
+    """Dense multi-resolution grids over (east, north) plus a positional encoding of height.
+
+    Level ``l`` is an ``(N_l + 1)^2`` grid of ``features`` values sampled bilinearly at
+    ``(u_0, u_1)``; the levels' features are concatenated with
+    ``frequency_encoding(2 u_2 - 1, height_frequencies)``. ``out_dim = L F + 1 + 2 Lh``.
+
+    Grid values start at 0 plus ``N(0, 1e-4)`` noise (as the hash grid), so the MLP first sees
+    the height encoding alone, a smooth start for 2.5-D terrain.
+    """
+
+    def __init__(self, levels: int = 8, features: int = 4, base_resolution: int = 16, max_resolution: int = 512,
+                 height_frequencies: int = 6, seed: int = 0):
+        super().__init__()
+        if features < 1 or height_frequencies < 0:
+            raise ConfigError(f"planar_features must be >= 1 and height_frequencies >= 0, got {features}, "
+                              f"{height_frequencies}")
+        res = _level_resolutions(levels, base_resolution, max_resolution)
+        g = torch.Generator().manual_seed(int(seed))
+        sizes = [(n + 1) ** 2 for n in res]
+        offsets = [0]
+        for s in sizes:
+            offsets.append(offsets[-1] + s)
+        self.levels, self.features = len(res), int(features)
+        self.height_frequencies = int(height_frequencies)
+        self.out_dim = self.levels * self.features + 1 + 2 * self.height_frequencies
+        self.register_buffer("resolution", torch.tensor(res, dtype=torch.float32), persistent=False)
+        self.register_buffer("stride", torch.tensor([n + 1 for n in res], dtype=torch.int64), persistent=False)
+        self.register_buffer("offset", torch.tensor(offsets[:-1], dtype=torch.int64), persistent=False)
+        self.table = nn.Parameter(torch.randn(offsets[-1], self.features, generator=g) * 1e-4)
+
+    def planar_features(self, uv: torch.Tensor) -> torch.Tensor:
+        """Bilinear features ``(N, L F)`` of lateral unit coordinates ``uv`` ``(N, 2)``."""
+        n = uv.shape[0]
+        uv = uv.clamp(0.0, 1.0)
+        pos = uv[:, None, :] * self.resolution[None, :, None]           # (N, L, 2)
+        cell = torch.floor(pos).clamp(max=self.resolution[None, :, None] - 1)
+        frac = pos - cell
+        ci = cell.to(torch.int64)
+        stride = self.stride[None, :, None]
+        ix = torch.stack([ci[..., 0], ci[..., 0] + 1], dim=-1)             # (N, L, 2)
+        iy = torch.stack([ci[..., 1], ci[..., 1] + 1], dim=-1) * stride
+        idx = (ix[:, :, :, None] + iy[:, :, None, :] + self.offset[None, :, None, None]).reshape(n, self.levels, 4)
+        wx = torch.stack([1.0 - frac[..., 0], frac[..., 0]], dim=-1)
+        wy = torch.stack([1.0 - frac[..., 1], frac[..., 1]], dim=-1)
+        weight = (wx[:, :, :, None] * wy[:, :, None, :]).reshape(n, self.levels, 4)
+        weight = weight.reshape(n * self.levels, 1, 4)
+        vals = self.table.index_select(0, idx.reshape(-1)).reshape(n * self.levels, 4, self.features)
+        return torch.bmm(weight, vals).reshape(n, self.levels * self.features)
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        lateral = self.planar_features(u[:, :2])
+        z = frequency_encoding(2.0 * u[:, 2:3] - 1.0, self.height_frequencies, include_input=True)
+        return torch.cat([lateral, z], dim=-1)
+
+
+class IdentityEncoding(nn.Module):
+    """No encoding: ``p = 2u - 1`` (``out_dim = 3``), for Gaussian-activated MLPs."""
+
+    def __init__(self, in_dim: int = 3):
+        super().__init__()
+        self.out_dim = in_dim
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        return 2.0 * u - 1.0
+
+
+def make_encoding(cfg, seed: int = 0) -> nn.Module:
+    """The encoding an :class:`~lunar_satnerf.config.EncodingConfig` describes."""
+    kind = cfg.kind
+    if kind == "pe":
+        return PositionalEncoding(cfg.pe_frequencies)
+    if kind == "rff":
+        return FourierFeatures(cfg.rff_features, cfg.rff_sigma, seed=seed)
+    if kind == "hash":
+        return HashGrid(cfg.hash_levels, cfg.hash_features, cfg.hash_log2_size, cfg.hash_base_resolution,
+                        cfg.hash_max_resolution, seed=seed)
+    if kind == "planar":
+        return PlanarGrid(cfg.planar_levels, cfg.planar_features, cfg.planar_base_resolution,
+                          cfg.planar_max_resolution, cfg.height_frequencies, seed=seed)
+    if kind == "none":
+        return IdentityEncoding()
+    raise ConfigError(f"unknown encoding {kind!r}; use one of {', '.join(ENCODINGS)}")

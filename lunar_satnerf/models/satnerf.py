@@ -1,0 +1,105 @@
+"""Sat-NeRF (Mari, Facciolo & Ehret 2022): S-NeRF plus uncertainty and solar correction.
+
+On top of :class:`~lunar_satnerf.models.snerf.SNeRF`:
+
+* **uncertainty** ``beta``: a head on ``[f(x), t_j]`` with ``t_j`` a learned embedding of image
+  ``j`` gives ``beta_i = softplus(head)`` per sample; the ray's
+  ``beta = sum_i w_i beta_i + beta_min`` weighs the data term (Sat-NeRF eq. 8)
+
+  .. math::
+
+      \\mathcal L = \\frac{(c - \\hat c)^2}{2 \\beta^2} + \\frac{\\log \\beta + 3}{2}
+
+  (the ``+3`` keeps the term positive for ``beta_min = 0.05``), so pixels the field cannot
+  explain in one view (transients, badly modelled shadows) are down-weighted;
+* **solar correction** (S-NeRF's, as Sat-NeRF writes it): from each ray's expected surface
+  point (detached) a ray is cast along the sun direction, through the whole altitude slab in
+  the same normalised frame; its transmittance ``T_k`` from the Sun side and weights ``w_k``
+  (both detached) supervise the predicted visibility ``s_k`` at its samples:
+
+  .. math::
+
+      \\mathcal L_{sc} = \\frac{\\lambda}{3} \\sum_k (T_k - s_k)^2
+                      + \\frac{\\lambda}{3} \\Big(1 - \\sum_k w_k s_k\\Big)
+
+  with ``lambda = options.solar_weight`` on ``options.solar_fraction`` of the batch.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..activations import MLP
+from ..render import RayBatch
+from .base import LossContext, SceneInfo, reject_anchors
+from .snerf import SNeRF
+
+__all__ = ["SatNeRF", "build_satnerf", "solar_correction_rays"]
+
+
+def solar_correction_rays(scene: SceneInfo, rays: RayBatch, depth: torch.Tensor) -> RayBatch:
+    """Rays along the sun direction through the surface points ``o + depth d`` (detached).
+
+    Each ray travels from the Sun side (direction ``-sun``) through the point and on to the
+    bottom of the slab; its ``near`` / ``far`` come from :func:`~lunar_satnerf.rays.slab_interval`
+    in float64 local metres. Rays that miss the slab inside the lateral bounds are dropped.
+    """
+    from ..rays import slab_interval_normalized
+
+    pts = (rays.origins + depth.detach()[:, None] * rays.dirs).detach()
+    toward = -rays.sun
+    near, far, valid, _ = slab_interval_normalized(scene.normalization, pts, toward, lateral=True)
+    return RayBatch(pts[valid], toward[valid], near[valid], far[valid], rays.sun[valid], rays.image[valid])
+
+
+class SatNeRF(SNeRF):
+    """S-NeRF + per-ray uncertainty + solar correction. Extra channel: ``beta``."""
+
+    def __init__(self, config, scene: SceneInfo):
+        super().__init__(config, scene)
+        net, opts = config.network, config.options
+        self.beta_min = float(opts.beta_min)
+        self.embedding = nn.Embedding(max(scene.n_images, 1), opts.image_embedding)
+        nn.init.normal_(self.embedding.weight, std=0.1)
+        self.beta_head = MLP(net.feature_dim + opts.image_embedding, net.head_hidden, 1, 1, net.activation,
+                             net.gaussian_scale, out_bias=-3.0)
+
+    def shade(self, feat, x, dirs, sun, image, normal, shadow_free):
+        out = super().shade(feat, x, dirs, sun, image, normal, shadow_free)
+        emb = self.embedding(image.clamp(0, self.embedding.num_embeddings - 1))
+        out["beta"] = F.softplus(self.beta_head(torch.cat([feat, emb], dim=-1))[:, 0])
+        return out
+
+    def photometric_loss(self, result, target):
+        beta = result.channels["beta"] + self.beta_min
+        err2 = (result.channels["radiance"] - target) ** 2
+        data = torch.mean(err2 / (2.0 * beta * beta))
+        logb = 0.5 * (3.0 + torch.mean(torch.log(beta)))
+        return data + logb, {"mse": err2.mean().detach(), "beta": beta.mean().detach()}
+
+    def auxiliary_losses(self, ctx: LossContext) -> dict:
+        opts = self.config.options
+        lam = float(opts.solar_weight)
+        if lam <= 0 or not self.use_visibility:
+            return {}
+        k = max(1, int(round(len(ctx.rays) * float(opts.solar_fraction))))
+        sel = ctx.rays.select(slice(0, k))  # batches are drawn at random: the first k are a random subset
+        sc = solar_correction_rays(ctx.scene, sel, ctx.result.depth[:k])
+        if len(sc) == 0:
+            return {}
+        comp = ctx.render(sc, opaque_floor=False, n_coarse=self.config.sampling.solar_samples, n_fine=0,
+                          occupancy=None)
+        vis = comp.samples["visibility"]
+        trans = comp.transmittance.detach()
+        w = comp.weights.detach()
+        term_t = torch.mean(torch.sum((trans - vis) ** 2, dim=-1))
+        term_w = torch.mean(1.0 - torch.sum(w * vis, dim=-1))
+        return {"solar_T": lam / 3.0 * term_t, "solar_w": lam / 3.0 * term_w}
+
+
+def build_satnerf(config, scene: SceneInfo, anchors=None) -> SatNeRF:
+    """Builder of ``satnerf`` (anchors are refused)."""
+    reject_anchors(config.model, anchors)
+    return SatNeRF(config, scene)

@@ -1,0 +1,700 @@
+"""The ``surface`` model: a learned height field with explicit lunar illumination.
+
+The model of the reference paper's own proposal ("a learned distance function of the surface
+geometry and an explicit illumination model"), built for the Moon:
+
+**Geometry.** A height field ``z = h(x, y)`` over the scene's local (east, north) plane
+(:class:`~lunar_satnerf.surface.heightfield.HeightField`: a multi-resolution cubic B-spline,
+trained coarse to fine). The surface is the zero level of ``f = z - h``; density along a ray is
+NeuS's logistic S-density of ``f`` (:mod:`lunar_satnerf.surface.density`) with a sharpness that
+follows a schedule and can grow further by learning, composited by the field issue's renderer
+(:func:`lunar_satnerf.render.composite`). Each ray gets a few samples in a band around its
+first crossing of the surface (the height field says where that is), not a hundred across
+the slab. Normals are exact, from the spline's derivatives.
+
+**Illumination.** ``I = g_j A [R(mu0, mu, alpha) V + E_j / F] + o_j``
+(:mod:`lunar_satnerf.surface.shading`): albedo ``A`` (a B-spline feature grid and a tiny MLP),
+the reflectance ``R`` of :mod:`lunar_satnerf.photometry` (the dataset's declared model, else
+lunar-Lambert) at the angles of the normal, the image's known sun and the ray; ``V`` the
+visible fraction of the finite solar disc from marching the height field toward the Sun
+(:mod:`lunar_satnerf.surface.visibility`); ``E_j / F`` the light scattered by the sunlit
+terrain, and ``g_j``, ``o_j`` an optional per-image gain and offset (exposure). There is no
+sun-conditioned free shading head.
+
+**Ambient choice: one bounce from the height field** (:mod:`lunar_satnerf.surface.ambient`),
+not a learned low-frequency field. On the airless Moon scattered light is sunlight reflected by
+nearby terrain; computing it from the model's own geometry, albedo and sun leaves it no free
+parameters, so it cannot trade against the albedo or soak up shading and shadow signal (a
+learned per-image field would), it vanishes on convex terrain, and it makes the albedo of a
+permanently shadowed floor identifiable from the light its walls send it. It is on where the
+dataset declares ``secondary_illumination`` (or declares no effects: real data).
+
+**Absolute anchoring** (:mod:`lunar_satnerf.surface.anchors`): robust losses on the heights of
+LOLA shots inside the scene and of tie points triangulated by the bundle-adjustment layer,
+each optional (``anchors=("tiepoints", "lola")`` by default, ``()`` for none) and reported in
+:attr:`SurfaceField.anchor_report`. With LOLA the height field also starts at the shots'
+median height, so the DEM's datum comes out right without a post-hoc shift.
+
+**Products.** The DEM is ``h`` itself (:meth:`SurfaceField.height_at`, used by
+:func:`lunar_satnerf.products.extract_dem`); the albedo, shadow-free (``V = 1``, no scattered
+light) and relit renders (any sun) come from the same terms; :meth:`SurfaceField.height_uncertainty`
+is the uncertainty layer: the standard deviation of ``h`` from the diagonal of the
+Gauss-Newton information of the photometric and anchor terms (a Laplace approximation,
+estimated with random-sign probes), capped by the altitude slab.
+
+Cost per step on 2 CPU cores: ``surface_samples`` (8) exact height-field evaluations per ray
+(one 16-tap lookup each, after collapsing the pyramid once per step), two more for the sun
+visibility, and detached lookups in a raster of the height field for the ray march and the
+horizon search.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..errors import ConfigError
+from ..photometry import REFLECTANCE_MODELS
+from ..render import Composite, composite
+from ..surface.ambient import AmbientRaster, one_bounce_irradiance, patch_geometry
+from ..surface.anchors import HeightAnchors, lola_anchors, tiepoint_anchors
+from ..surface.density import band_sections, first_crossing, section_optical_depth
+from ..surface.heightfield import FeatureField, HeightField, coarse_to_fine_weights, pyramid_resolutions
+from ..surface.shading import direct_reflectance, surface_normal
+from ..surface.visibility import SUN_ANGULAR_RADIUS_DEG, find_horizon, horizon_distances, sun_visibility
+from .base import FieldModel, LossContext, SceneInfo
+
+__all__ = ["SurfaceOptions", "SurfaceField", "build_surface", "ANCHOR_NAMES"]
+
+#: the anchors the model knows, in the default order
+ANCHOR_NAMES = ("tiepoints", "lola")
+
+
+def _f(default, doc: str, choices=None):
+    meta = {"doc": doc}
+    if choices is not None:
+        meta["choices"] = tuple(choices)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class SurfaceOptions:
+    """Options of the ``surface`` model (``config.options``)."""
+
+    reflectance_model: str = _f("auto", "reflectance R: the dataset's declared model (auto; lunar-lambert when "
+                                        "none is declared) or one of the photometry models",
+                                ("auto",) + tuple(REFLECTANCE_MODELS))
+    height_cell_gsd: float = _f(1.0, "cell size of the finest height-field level, in ground sample distances")
+    height_cells_max: int = _f(1024, "cap on the cells per side of the finest height-field level")
+    albedo_cell_gsd: float = _f(1.0, "cell size of the finest albedo-grid level, in ground sample distances")
+    albedo_features: int = _f(4, "channels of the albedo feature grid")
+    albedo_hidden: int = _f(32, "width of the albedo MLP's hidden layer")
+    coarsest_cells: int = _f(4, "cells per side of the coarsest level (at least; levels double)")
+    coarse_to_fine: float = _f(0.5, "share of the budget over which the finer levels switch on, one after another")
+    surface_samples: int = _f(8, "samples (sections) per ray in the band around the surface")
+    band: float = _f(4.0, "half-width of the sampled band, in logistic widths 1/s of the S-density")
+    width_start_gsd: float = _f(3.0, "logistic width 1/s of the S-density at the start, in GSD")
+    width_end_gsd: float = _f(0.3, "logistic width 1/s at the end of its schedule, in GSD (learning may sharpen more)")
+    march_steps: int = _f(32, "steps of the detached ray march that finds each ray's first surface crossing")
+    horizon_steps: int = _f(48, "samples of the march toward the Sun (geometrically spaced)")
+    sun_widen: float = _f(6.0, "solar-disc radius multiplier at the start (soft shadows carry gradients); "
+                               "it shrinks to the true disc with the coarse-to-fine schedule")
+    ambient_mode: str = _f("auto", "scattered light: one bounce from the height field (bounce), none (off), or "
+                                   "auto (bounce where the dataset declares secondary_illumination or no effects)",
+                           ("auto", "bounce", "off"))
+    ambient_cells: int = _f(32, "cells per side of the raster the one-bounce sum runs on")
+    ambient_every: int = _f(50, "training steps between refreshes of the scattered-light rasters")
+    exposure: str = _f("auto", "per-image gain and offset: auto (on for real data, whose effects are not declared)",
+                       ("auto", "on", "off"))
+    lola_weight: float = _f(0.05, "weight of the LOLA anchor loss (mean pseudo-Huber of standardised residuals)")
+    tiepoint_weight: float = _f(0.02, "weight of the tie-point anchor loss")
+    curvature_weight: float = _f(1e-3, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)")
+    anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)")
+    albedo_init: float = _f(0.0, "initial albedo in normalised intensity units (0: estimated from the images)")
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _progress(step: int, arg) -> float:
+    """The trainer passes the share of the budget used; a step total (int > 1) is accepted too."""
+    if isinstance(arg, (int, np.integer)) and not isinstance(arg, bool) and arg > 1:
+        return min(step / float(arg), 1.0)
+    return min(max(float(arg), 0.0), 1.0)
+
+
+class SurfaceField(FieldModel):
+    """The ``surface`` model (see the module docstring); built by :func:`build_surface`.
+
+    Parameters
+    ----------
+    config:
+        A :class:`~lunar_satnerf.config.FieldConfig` whose ``options`` is a
+        :class:`SurfaceOptions`.
+    scene:
+        The :class:`~lunar_satnerf.models.base.SceneInfo`.
+    gsd_m:
+        Ground sample distance (m): sets the finest cell sizes and the sharpness schedule.
+    anchors:
+        :class:`~lunar_satnerf.surface.anchors.HeightAnchors` to train with.
+    albedo_init:
+        Initial albedo (normalised intensity units).
+    anchor_info:
+        What each requested anchor contributed or why it is absent (for the report).
+    """
+
+    has_sun_terms = True
+
+    def __init__(self, config, scene: SceneInfo, *, gsd_m: float, anchors=(), albedo_init: float = 0.3,
+                 anchor_info: dict | None = None):
+        super().__init__(config, scene)
+        opts = config.options
+        if not isinstance(opts, SurfaceOptions):
+            raise ConfigError(f"model 'surface' needs SurfaceOptions, got {type(opts).__name__}")
+        _check_options(opts)
+        self.opts = opts
+        norm = scene.normalization
+        self.metres = float(norm.scale)  # metres per normalised unit
+        lo, hi = norm.box
+        self.bounds = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+        self.register_buffer("gsd", torch.tensor(float(gsd_m), dtype=torch.float64))
+        gsd_u = float(gsd_m) / self.metres
+        extent = max(self.bounds[1] - self.bounds[0], self.bounds[3] - self.bounds[2])
+        hres = pyramid_resolutions(extent / (opts.height_cell_gsd * gsd_u), opts.coarsest_cells, opts.height_cells_max)
+        ares = pyramid_resolutions(extent / (opts.albedo_cell_gsd * gsd_u), opts.coarsest_cells, opts.height_cells_max)
+        z0 = 0.5 * (float(lo[2]) + float(hi[2]))
+        self.height = HeightField(self.bounds, hres, h0=z0)
+        self.albedo_net = FeatureField(self.bounds, ares, features=opts.albedo_features, hidden=opts.albedo_hidden,
+                                       seed=config.seed)
+        self.albedo_max = 4.0
+        a0 = min(max(float(albedo_init) / self.albedo_max, 1e-3), 1 - 1e-3)
+        with torch.no_grad():
+            self.albedo_net.mlp[-1].bias.fill_(math.log(a0 / (1 - a0)))
+        # learned extra sharpness on top of the schedule: s = s_sched * (1 + softplus(beta))
+        self.sharpness_extra = nn.Parameter(torch.tensor(-4.0))
+        n = int(scene.n_images)
+        self.use_exposure = opts.exposure == "on" or (opts.exposure == "auto" and scene.effects is None)
+        self.log_gain = nn.Parameter(torch.zeros(n), requires_grad=self.use_exposure)
+        self.offset = nn.Parameter(torch.zeros(n), requires_grad=self.use_exposure)
+        eff = scene.effects
+        self.use_ambient = opts.ambient_mode == "bounce" or (
+            opts.ambient_mode == "auto" and (eff is None or "secondary_illumination" in eff))
+        self.use_shadows = scene.has_cast_shadows
+        refl = opts.reflectance_model
+        if refl == "auto":
+            refl = scene.reflectance if scene.reflectance in REFLECTANCE_MODELS else "lunar-lambert"
+        self.reflectance = refl
+        self.anchors = list(anchors)
+        self.anchor_info = dict(anchor_info or {})
+        self.register_buffer("progress", torch.zeros((), dtype=torch.float64))
+        # per-image saturation level (normalised intensity); inf: none
+        self.register_buffer("saturation", torch.full((n,), math.inf), persistent=False)
+        self._ambient_rasters: AmbientRaster | None = None
+        self._ambient_step = -10 ** 9
+        self._ambient_cache: dict = {}
+        self._step = 0
+        self._gsd_u = gsd_u
+        self.set_progress(0.0)
+        self._register_load_state_dict_pre_hook(self._resize_on_load)
+
+    # ---- schedules ------------------------------------------------------------------------
+    def set_progress(self, p: float) -> None:
+        """Apply the schedules at training progress ``p`` in [0, 1]."""
+        p = min(max(float(p), 0.0), 1.0)
+        self.progress.fill_(p)
+        end = self.opts.coarse_to_fine
+        self.height.set_level_weights(coarse_to_fine_weights(self.height.n_levels, p, 0.0, end))
+        self.albedo_net.set_level_weights(coarse_to_fine_weights(len(self.albedo_net.pyramid.resolutions), p, 0.0, end))
+
+    def on_step(self, step: int, total) -> None:
+        self._step = int(step)
+        self.set_progress(_progress(step, total))
+
+    def _schedule(self) -> float:
+        """Fraction of the annealing done (1 after the coarse-to-fine span)."""
+        return min(float(self.progress) / max(self.opts.coarse_to_fine, 1e-9), 1.0)
+
+    def sharpness(self) -> torch.Tensor:
+        """S-density sharpness ``s`` (1 / normalised units)."""
+        q = self._schedule()
+        w0, w1 = self.opts.width_start_gsd, self.opts.width_end_gsd
+        width_gsd = w0 * (w1 / w0) ** q
+        s_sched = 1.0 / (width_gsd * self._gsd_u)
+        return s_sched * (1.0 + nn.functional.softplus(self.sharpness_extra))
+
+    def sun_radius(self) -> float:
+        """Angular radius (rad) of the solar disc used for shadows now."""
+        widen = 1.0 + (self.opts.sun_widen - 1.0) * (1.0 - self._schedule())
+        return math.radians(SUN_ANGULAR_RADIUS_DEG) * widen
+
+    # ---- field values ---------------------------------------------------------------------
+    def _albedo(self, aev, xy: torch.Tensor) -> torch.Tensor:
+        return self.albedo_max * torch.sigmoid(aev(xy)[..., 0])
+
+    def height_at(self, xy: torch.Tensor) -> torch.Tensor:
+        """Heights ``(P,)`` (normalised local-ENU ``z``) at lateral points ``xy (P, 2)``."""
+        return self.height(xy).h
+
+    def albedo_at(self, xy: torch.Tensor) -> torch.Tensor:
+        """Albedo ``(P,)`` (normalised intensity units) at lateral points ``xy (P, 2)``."""
+        return self._albedo(self.albedo_net.evaluator(), xy)
+
+    def density(self, x: torch.Tensor) -> torch.Tensor:
+        """Logistic density ``s sigmoid(-s f)`` at points ``x (P, 3)`` (a vertical ray's view).
+
+        The S-density proper depends on the ray direction (``max(-df/dt, 0)``); this
+        direction-free form serves callers that only know points (occupancy grids).
+        """
+        s = self.sharpness()
+        f = x[..., 2] - self.height(x[..., :2]).h
+        return s * torch.sigmoid(-s * f)
+
+    def forward(self, x, dirs, sun, image, *, shadow_free: bool = False) -> dict:
+        """Per-sample density (NeuS's continuous S-density) and radiance at points ``x (P, 3)``.
+
+        Used by generic callers; :meth:`render_rays` is the fast path that samples near the
+        surface. Visibility is marched from each point's vertical projection onto the surface.
+        """
+        hev = self.height.evaluator()
+        aev = self.albedo_net.evaluator()
+        s = self.sharpness()
+        hs = hev(x[..., :2], order=1)
+        f = x[..., 2] - hs.h
+        dfdt = dirs[..., 2] - hs.hx * dirs[..., 0] - hs.hy * dirs[..., 1]
+        sigma = s * torch.sigmoid(-s * f) * torch.clamp(-dfdt, min=0.0)
+        p_xy = x[..., :2]
+        vis = self._visibility(hev, hev.raster(), p_xy, sun, shadow_free)
+        amb = None if shadow_free else self._ambient_for(image, sun, p_xy)
+        rad, alb = self._radiance(aev, p_xy, hs, sun, -dirs, vis, amb, image)
+        return {"sigma": sigma, "radiance": rad, "albedo": alb, "visibility": vis}
+
+    # ---- rendering ------------------------------------------------------------------------
+    def _visibility(self, hev, raster, p_xy, sun, shadow_free: bool) -> torch.Tensor:
+        if shadow_free or not self.use_shadows:
+            return torch.ones(p_xy.shape[:-1], dtype=p_xy.dtype, device=p_xy.device)
+        h_p = hev(p_xy).h
+        dmin = 0.5 * (self.bounds[1] - self.bounds[0]) / self.height.resolutions[-1]
+        dmax = math.hypot(self.bounds[1] - self.bounds[0], self.bounds[3] - self.bounds[2])
+        dist = horizon_distances(dmin, dmax, self.opts.horizon_steps)
+        q, dq = find_horizon(raster, p_xy.detach(), h_p.detach(), sun, dist)
+        h_q = hev(q).h
+        return sun_visibility(h_p, h_q, dq, sun, self.sun_radius())
+
+    def _radiance(self, aev, xy, hs, sun, view, vis, amb, image):
+        albedo = self._albedo(aev, xy)
+        normal = surface_normal(hs.hx, hs.hy)
+        refl = direct_reflectance(normal, sun, view, self.reflectance)
+        light = refl * vis
+        if amb is not None:
+            light = light + amb
+        rad = albedo * light
+        if self.use_exposure:
+            g = self.log_gain - self.log_gain.mean()
+            rad = rad * torch.exp(g)[image] + self.offset[image]
+        return rad, albedo
+
+    def render_rays(self, rays, sampling=None, *, train: bool = False, generator=None, occupancy=None,
+                    shadow_free: bool = False, **kw) -> Composite:
+        """Render a :class:`~lunar_satnerf.render.RayBatch` with samples near the surface.
+
+        Each ray's first crossing ``t*`` of the surface is found on a detached raster of the
+        height field; ``surface_samples`` sections span ``|f| <= band / s`` around it (jittered
+        in training), the S-density's optical depths are composited by
+        :func:`~lunar_satnerf.render.composite` with an opaque end. Channels: ``radiance``,
+        ``albedo``, ``visibility`` (of the Sun at the crossing) and ``ambient`` (``E / F``).
+        ``kw`` (the density renderer's overrides) are accepted and ignored.
+        """
+        perturb = bool(train and (sampling is None or getattr(sampling, "perturb", True)))
+        return self._render(rays, perturb=perturb, generator=generator, shadow_free=shadow_free)
+
+    def _render(self, rays, *, perturb: bool = False, generator=None, shadow_free: bool = False,
+                hev=None) -> Composite:
+        o, d = rays.origins, rays.dirs
+        hev = self.height.evaluator() if hev is None else hev
+        raster = hev.raster()
+        aev = self.albedo_net.evaluator()
+        s = self.sharpness()
+        t_star, _ = first_crossing(raster, o, d, rays.near, rays.far, steps=self.opts.march_steps)
+        slope = torch.clamp(d[:, 2].abs(), min=0.2)
+        half_t = (self.opts.band / s).detach() / slope
+        edges, t = band_sections(t_star, half_t, self.opts.surface_samples, jitter=perturb, generator=generator)
+        delta = edges[:, 1:] - edges[:, :-1]
+        pts = o[:, None, :] + t[..., None] * d[:, None, :]
+        hs = hev(pts[..., :2], order=1)
+        f = pts[..., 2] - hs.h
+        dfdt = d[:, None, 2] - hs.hx * d[:, None, 0] - hs.hy * d[:, None, 1]
+        sigma = section_optical_depth(f, dfdt, delta, s) / delta
+        p_star = (o + t_star[:, None] * d)[:, :2]
+        sun = rays.sun
+        vis = self._visibility(hev, raster, p_star, sun, shadow_free)
+        amb = None if shadow_free else self._ambient_for(rays.image, sun, p_star, hev=hev, aev=aev, raster=raster)
+        n = t.shape[1]
+        rad, alb = self._radiance(aev, pts[..., :2], hs, sun[:, None, :], -d[:, None, :], vis[:, None],
+                                  None if amb is None else amb[:, None], rays.image[:, None])
+        channels = {"radiance": rad, "albedo": alb, "visibility": vis[:, None].expand(-1, n)}
+        if amb is not None:
+            channels["ambient"] = amb[:, None].expand(-1, n)
+        comp = composite(sigma, edges, t, channels, opaque_floor=True)
+        comp.samples["image"] = rays.image
+        return comp
+
+    # ---- scattered light ------------------------------------------------------------------
+    @torch.no_grad()
+    def ambient_rasters(self, suns: torch.Tensor, hev=None, aev=None, raster=None) -> torch.Tensor:
+        """One-bounce rasters ``R(1, 1, 0) E`` ``(J, c + 1, c + 1)`` for suns ``(J, 3)`` (normalised frame).
+
+        The patches are the nodes of a ``c x c`` raster (``ambient_cells``) over the height
+        field's rectangle, with the current heights, normals, albedo and sun visibility
+        (:mod:`lunar_satnerf.surface.ambient`).
+        """
+        from .. import photometry
+
+        hev = self.height.evaluator() if hev is None else hev
+        aev = self.albedo_net.evaluator() if aev is None else aev
+        raster = hev.raster() if raster is None else raster
+        c = self.opts.ambient_cells
+        x0, x1, y0, y1 = self.bounds
+        xs = torch.linspace(x0, x1, c + 1)
+        ys = torch.linspace(y0, y1, c + 1)
+        yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+        xy = torch.stack([xx, yy], -1).reshape(-1, 2)
+        hs = hev(xy, order=1)
+        normal = surface_normal(hs.hx, hs.hy)
+        pts = torch.cat([xy, hs.h[:, None]], -1)
+        dx, dy = (x1 - x0) / c, (y1 - y0) / c
+        area = dx * dy / normal[:, 2].clamp_min(0.05)
+        geom = patch_geometry(pts, normal, area, raster, azimuths=16, step=min(dx, dy),
+                              steps=int(math.ceil(math.hypot(c, c))) + 1)
+        albedo = self._albedo(aev, xy) * float(self.scene.intensity_scale)  # physical albedo
+        one = torch.ones(())
+        r110 = float(photometry.reflectance(self.reflectance, one, one, torch.zeros(())))
+        out = []
+        for sun in suns:
+            sun = sun.to(xy.dtype)
+            vis = self._visibility(hev, raster, xy, sun.expand(xy.shape[0], 3), False)
+            out.append(r110 * one_bounce_irradiance(geom, albedo, normal, sun, vis, self.reflectance))
+        return torch.stack(out).view(len(suns), c + 1, c + 1)
+
+    def _ambient_for(self, image, sun, xy, hev=None, aev=None, raster=None):
+        """``E / F`` at ``xy`` for each ray's image (training) or sun (rendering), or None."""
+        if not self.use_ambient:
+            return None
+        suns_img = self.scene.sun.to(sun.dtype)
+        if self.training:
+            if self._ambient_rasters is None or self._step - self._ambient_step >= self.opts.ambient_every:
+                vals = self.ambient_rasters(suns_img, hev, aev, raster)
+                self._ambient_rasters = AmbientRaster(vals, self.bounds)
+                self._ambient_step = self._step
+            return self._ambient_rasters(image.expand(xy.shape[:-1]), xy)
+        # rendering: one raster per distinct sun of the batch, cached until the weights change
+        key_version = tuple(int(p._version) for p in self.parameters())
+        uniq, inverse = torch.unique(sun.reshape(-1, 3).detach(), dim=0, return_inverse=True)
+        rasters = []
+        for u in uniq:
+            key = (tuple(round(float(v), 7) for v in u), key_version)
+            if key not in self._ambient_cache:
+                if len(self._ambient_cache) > 16:
+                    self._ambient_cache.clear()
+                self._ambient_cache[key] = self.ambient_rasters(u[None], hev, aev, raster)[0]
+            rasters.append(self._ambient_cache[key])
+        amb = AmbientRaster(torch.stack(rasters), self.bounds)
+        flat_xy = xy.reshape(-1, 2)
+        idx = inverse.reshape(-1)
+        if idx.numel() != flat_xy.shape[0]:
+            idx = idx.expand(flat_xy.shape[0])
+        return amb(idx, flat_xy).reshape(xy.shape[:-1])
+
+    # ---- losses ---------------------------------------------------------------------------
+    def photometric_loss(self, result, target: torch.Tensor):
+        """Mean squared error, one-sided where the pixel is saturated.
+
+        A saturated pixel (at its image's :attr:`saturation` level) says only that the scene is
+        at least that bright there: its residual counts only where the rendering is darker.
+        Long (ShadowCam-like) exposures of polar scenes saturate on sunlit ground.
+        """
+        pred = result.channels["radiance"]
+        resid = pred - target
+        image = result.samples.get("image")
+        if image is not None and bool(torch.isfinite(self.saturation).any()):
+            over = target >= self.saturation[image] * (1.0 - 1e-6)
+            resid = torch.where(over, torch.clamp(resid, max=0.0), resid)
+        mse = torch.mean(resid * resid)
+        return mse, {"mse": mse.detach()}
+
+    def auxiliary_losses(self, ctx: LossContext) -> dict:
+        """Anchor losses (``anchor_lola``, ``anchor_tiepoints``) and the curvature prior."""
+        out = {}
+        hev = self.height.evaluator()
+        weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight}
+        for a in self.anchors:
+            w = weights.get(a.kind, 0.0)
+            if w > 0 and len(a):
+                out[f"anchor_{a.kind}"] = w * a.loss(hev)
+        if self.opts.curvature_weight > 0:
+            g = ctx.generator
+            xy = torch.rand(1024, 2, generator=g, device=self.height.h0.device)
+            x0, x1, y0, y1 = self.bounds
+            xy = torch.stack([x0 + (x1 - x0) * xy[:, 0], y0 + (y1 - y0) * xy[:, 1]], -1)
+            # second derivatives times the GSD: the change of slope across one ground sample
+            out["curvature"] = self.opts.curvature_weight * hev.curvature_penalty(xy) * self._gsd_u ** 2
+        return out
+
+    def param_groups(self, lr: float, grid_lr_scale: float) -> list[dict]:
+        """One group: the spline units already precondition the height and albedo levels."""
+        params = [p for p in self.parameters() if p.requires_grad]
+        return [{"params": params, "lr": lr, "lr_scale": 1.0}]
+
+    # ---- anchors and products -------------------------------------------------------------
+    @property
+    def anchor_report(self) -> dict:
+        """Per requested anchor: points used, residual statistics now (m), or why it is absent."""
+        rep = {}
+        hev = self.height.evaluator()
+        for name, info in self.anchor_info.items():
+            rep[name] = dict(info)
+        for a in self.anchors:
+            entry = rep.setdefault(a.kind, {})
+            entry.update(a.info)
+            entry["residual_now"] = a.residual_stats(hev, self.metres)
+        return rep
+
+    @torch.no_grad()
+    def height_uncertainty(self, rays, target: torch.Tensor, *, batch: int = 4096, probes: int = 2,
+                           generator: torch.Generator | None = None) -> np.ndarray:
+        """Standard deviation (m) of ``h`` at the finest level's knots, ``(R + 1, R + 1)``.
+
+        A diagonal Laplace approximation. The information of each finest control point ``c_k``
+        is ``sum_r (dI_r / dc_k)^2 / sigma_I^2`` over the rays ``r`` (``sigma_I^2``: the mean
+        squared photometric residual) plus ``sum_a (dr_a / dc_k)^2`` over the anchors'
+        standardised residuals. It is estimated without per-ray gradients by random-sign probes:
+        for independent signs ``v_r = +-1``, ``E[(sum_r v_r J_rk)^2] = sum_r J_rk^2``.
+        ``sigma_k = 1 / sqrt(information)``, capped at the slab thickness; the heights' values
+        are the knot averages of the ``sigma_k``. Ground that no lit pixel and no anchor informs
+        shows the cap, which is the honest answer there.
+
+        Parameters
+        ----------
+        rays:
+            A :class:`~lunar_satnerf.render.RayBatch` of training rays.
+        target:
+            ``(R,)`` their observed normalised intensities.
+        """
+        was = self.training
+        self.eval()
+        info = None
+        try:
+            resid = []
+            for a in range(0, len(rays), batch):
+                out = self._render(rays.select(slice(a, a + batch))).channels["radiance"]
+                resid.append(out - target[a:a + batch])
+            r = torch.cat(resid)
+            sigma_i2 = max(float(torch.mean(r * r)), 1e-8)
+
+            def probe(value_fn, scale: float):
+                with torch.enable_grad():
+                    hev = self.height.evaluator()
+                    hev.coeffs.retain_grad()
+                    val = value_fn(hev)
+                    v = torch.randint(0, 2, val.shape, generator=generator).to(val.dtype) * 2 - 1
+                    (val * v).sum().backward()
+                return hev.coeffs.grad[0] ** 2 * scale
+
+            for _ in range(probes):
+                for a in range(0, len(rays), batch):
+                    sel = rays.select(slice(a, a + batch))
+                    g2 = probe(lambda hev: self._render(sel, hev=hev).channels["radiance"], 1.0 / (sigma_i2 * probes))
+                    info = g2 if info is None else info + g2
+            for anc in self.anchors:
+                if len(anc):
+                    for _ in range(probes):
+                        info = info + probe(anc.standardized_residuals, 1.0 / probes)
+        finally:
+            self.train(was)
+            self.zero_grad(set_to_none=True)
+        sig = torch.clamp(1.0 / torch.sqrt(info.clamp_min(1e-30)), max=self.scene.slab_thickness)
+        k = (sig[:-2] + 4 * sig[1:-1] + sig[2:]) / 6
+        k = (k[:, :-2] + 4 * k[:, 1:-1] + k[:, 2:]) / 6
+        return (k * self.metres).double().numpy()
+
+    # ---- loading --------------------------------------------------------------------------
+    def _resize_on_load(self, state_dict, prefix, *args, **kwargs):
+        """Rebuild the pyramids to the saved shapes (a saved field's GSD is not in its SceneInfo)."""
+        for attr, key in (("height", "height.pyramid.levels"), ("albedo_net", "albedo_net.pyramid.levels")):
+            shapes = []
+            i = 0
+            while f"{prefix}{key}.{i}" in state_dict:
+                shapes.append(int(state_dict[f"{prefix}{key}.{i}"].shape[-1]) - 3)
+                i += 1
+            if not shapes:
+                continue
+            current = getattr(self, attr).pyramid.resolutions
+            if shapes != list(current):
+                if attr == "height":
+                    self.height = HeightField(self.bounds, shapes, h0=float(self.height.h0))
+                else:
+                    self.albedo_net = FeatureField(self.bounds, shapes, features=self.opts.albedo_features,
+                                                   hidden=self.opts.albedo_hidden, seed=self.config.seed)
+        gkey = f"{prefix}gsd"
+        if gkey in state_dict:
+            self._gsd_u = float(state_dict[gkey]) / self.metres
+
+
+def _check_options(o: SurfaceOptions) -> None:
+    for name in ("height_cell_gsd", "albedo_cell_gsd", "band", "width_start_gsd", "width_end_gsd", "sun_widen"):
+        if not getattr(o, name) > 0:
+            raise ConfigError(f"surface option {name!r} must be > 0, got {getattr(o, name)}")
+    for name in ("surface_samples", "march_steps", "horizon_steps", "ambient_cells", "ambient_every",
+                 "albedo_features", "albedo_hidden", "coarsest_cells", "height_cells_max"):
+        if getattr(o, name) < 1:
+            raise ConfigError(f"surface option {name!r} must be >= 1, got {getattr(o, name)}")
+    if o.sun_widen < 1:
+        raise ConfigError(f"surface option 'sun_widen' must be >= 1, got {o.sun_widen}")
+    if not 0 < o.coarse_to_fine <= 1:
+        raise ConfigError(f"surface option 'coarse_to_fine' must lie in (0, 1], got {o.coarse_to_fine}")
+    for name in ("lola_weight", "tiepoint_weight", "curvature_weight", "anchor_gsd_floor", "albedo_init"):
+        if getattr(o, name) < 0:
+            raise ConfigError(f"surface option {name!r} must be >= 0, got {getattr(o, name)}")
+
+
+# ---------------------------------------------------------------------------------------------
+# building
+
+
+def _dataset_lola(dataset, norm, opts: SurfaceOptions):
+    """LOLA anchors from the dataset's altimetry files, or ``(None, reason)``."""
+    if not dataset.altimetry:
+        return None, "the dataset lists no altimetry files"
+    from dem.altimetry import read_altimetry
+
+    lon, lat, hgt = [], [], []
+    for path in dataset.altimetry:
+        shots = read_altimetry(path, body=dataset.body)
+        ok = shots.usable()
+        lon.append(shots.lon[ok])
+        lat.append(shots.lat[ok])
+        hgt.append(shots.height_m[ok])
+    anc = lola_anchors(np.concatenate(lon), np.concatenate(lat), np.concatenate(hgt), norm,
+                       gsd_m=dataset.gsd_m, gsd_floor=opts.anchor_gsd_floor)
+    if len(anc) == 0:
+        return None, f"none of the {anc.info.get('given', 0)} altimetry shots falls inside the scene's bounds"
+    return anc, None
+
+
+def _dataset_tiepoints(dataset, norm, opts: SurfaceOptions, train_images):
+    """Tie-point anchors, or ``(None, reason)``: SIFT tracks between the training images
+    (:func:`cameras.tiepoints.match_images`) triangulated by :func:`cameras.triangulation.triangulate`,
+    each weighted by its RMS reprojection error and triangulation angle."""
+    from cameras.tiepoints import match_images
+    from cameras.triangulation import project_observations, triangulate, triangulation_angles
+
+    idx = list(train_images)
+    if len(idx) < 2:
+        return None, "tie points need at least two training images"
+    cams = [dataset.load_camera(i) for i in idx]
+    images = [dataset.load_image(i, check_camera=c) for i, c in zip(idx, cams)]
+    obs = match_images(images, cams, tuple(dataset.altitude_range))
+    if obs.n_points == 0:
+        return None, "no tie points were matched between the training images"
+    pts = triangulate(cams, obs.cam_idx, obs.pt_idx, obs.pix, min_angle_deg=0.5)
+    ang = triangulation_angles(cams, obs.cam_idx, obs.pt_idx, obs.pix)
+    proj = project_observations(cams, obs.cam_idx, pts[obs.pt_idx])
+    err2 = np.nan_to_num(np.sum((proj - obs.pix) ** 2, axis=1), nan=1e12)
+    m = obs.n_points
+    cnt = np.bincount(obs.pt_idx, minlength=m)
+    rms = np.sqrt(np.bincount(obs.pt_idx, weights=err2, minlength=m) / np.maximum(cnt, 1))
+    anc = tiepoint_anchors(pts, rms, ang, norm, gsd_m=dataset.gsd_m)
+    anc.info["tracks"] = int(m)
+    if len(anc) == 0:
+        return None, f"none of the {m} triangulated tie points passed the quality checks"
+    return anc, None
+
+
+def _saturation_levels(dataset, scene: SceneInfo) -> np.ndarray:
+    """Per image, the normalised intensity of its saturated pixels (inf where none saturate).
+
+    A DN image saturates at its largest value when that value is a full-scale count
+    ``2^k - 1`` (k = 8 ... 16) or when more than 0.5 % of its pixels share it.
+    """
+    from ..imageio import read_image
+
+    out = np.full(scene.n_images, np.inf)
+    full_scale = {2 ** k - 1 for k in range(8, 17)}
+    for i in scene.train_images:
+        rec = dataset.images[i]
+        if rec.units != "DN":
+            continue
+        raw = read_image(rec.image)
+        top = raw.max()
+        if int(top) in full_scale or float(np.mean(raw == top)) > 5e-3:
+            out[i] = (float(top) * rec.radiometric_scale + rec.radiometric_offset) / float(scene.intensity_scale)
+    return out
+
+
+def _estimate_albedo(dataset, scene: SceneInfo, reflectance: str) -> float:
+    """Median over training images of ``median(I) / R_flat`` in normalised intensity units."""
+    from ..photometry import photometric_angles, reflectance as refl_fn
+
+    vals = []
+    up = np.array([0.0, 0.0, 1.0])
+    for i in scene.train_images:
+        sun = scene.sun[i].double().numpy()
+        mu0, mu, alpha = photometric_angles(up, sun, up)
+        r = float(refl_fn(reflectance, mu0, mu, alpha))
+        if r < 1e-3:
+            continue
+        img = dataset.load_image(i)
+        med = float(np.nanmedian(img)) / float(scene.intensity_scale)
+        if med > 0:
+            vals.append(med / r)
+    return float(np.median(vals)) if vals else 0.3
+
+
+def build_surface(config, scene: SceneInfo, anchors=None) -> SurfaceField:
+    """Build the ``surface`` model (registry builder).
+
+    ``anchors``: ``None`` (default: all of :data:`ANCHOR_NAMES`), or a tuple of names; ``()``
+    turns anchoring off. Each requested anchor that the dataset cannot provide is reported in
+    :attr:`SurfaceField.anchor_report` with the reason, not an error. Without a dataset (a
+    saved field being rebuilt) no anchors are built and the shapes come from the state dict.
+    """
+    names = ANCHOR_NAMES if anchors is None else tuple(anchors)
+    unknown = [a for a in names if a not in ANCHOR_NAMES]
+    if unknown:
+        raise ConfigError(f"unknown anchor {unknown[0]!r} for model 'surface'; use any of {', '.join(ANCHOR_NAMES)} "
+                          "or () for none")
+    ds = scene.dataset
+    norm = scene.normalization
+    opts = config.options
+    if ds is None:
+        extent = max(norm.east[1] - norm.east[0], norm.north[1] - norm.north[0])
+        return SurfaceField(config, scene, gsd_m=extent / 256.0)
+    built, info = [], {}
+    for name in names:
+        if name == "lola":
+            anc, why = _dataset_lola(ds, norm, opts)
+        else:
+            anc, why = _dataset_tiepoints(ds, norm, opts, scene.train_images)
+        if anc is None:
+            info[name] = {"used": False, "reason": why}
+        else:
+            info[name] = {"used": True}
+            built.append(anc)
+    refl = opts.reflectance_model
+    if refl == "auto":
+        refl = scene.reflectance if scene.reflectance in REFLECTANCE_MODELS else "lunar-lambert"
+    a0 = opts.albedo_init if opts.albedo_init > 0 else _estimate_albedo(ds, scene, refl)
+    model = SurfaceField(config, scene, gsd_m=float(ds.gsd_m), anchors=built, albedo_init=a0, anchor_info=info)
+    model.saturation.copy_(torch.as_tensor(_saturation_levels(ds, scene), dtype=torch.float32))
+    # the datum: LOLA's median height where present, else the tie points', else the slab's middle
+    for kind in ("lola", "tiepoints"):
+        anc = next((a for a in built if a.kind == kind), None)
+        if anc is not None:
+            model.height.set_datum(anc.median_height())
+            info[kind]["datum_from_median_m"] = anc.median_height() * norm.scale + float(norm.centre[2])
+            break
+    return model

@@ -1,0 +1,636 @@
+"""Training a field on a dataset directory, saving it, loading it back.
+
+>>> field = train_field("data/large", model="snerf", max_seconds=120)   # doctest: +SKIP
+>>> field.history[-1]["psnr"], field.extract_dem().heights.shape        # doctest: +SKIP
+
+The loop: every step draws ``batch_rays`` rays uniformly across all training pixels (one
+seeded :class:`torch.Generator` draws the batch, the sample jitter, the importance samples and
+the occupancy refreshes), renders them, and takes one Adam step on the model's photometric loss
+plus its auxiliary terms. The learning rate warms up linearly for ``lr_warmup`` steps and then
+decays exponentially from ``lr`` to ``lr_final`` over the budget: ``lr(p) = lr (lr_final /
+lr)^p`` with ``p`` the share of the budget used, ``max(step / iters, seconds / max_seconds)``.
+
+Budgets: ``iters`` (steps) and ``max_seconds`` (training time, not counting callbacks,
+checkpoint writes and evaluation); with both, whichever ends first; with neither, the quality
+preset's ``iters``.
+
+Reproducibility: the same dataset, configuration and seed give the same parameters on the same
+machine and thread count. A checkpoint holds the model, the optimiser, the occupancy grid, the
+generator's state, the step and the history, so resuming gives the same parameters as a run
+that was never interrupted (with an ``iters`` budget; a time budget is not reproducible).
+
+Stopping: Ctrl-C (SIGINT) during :func:`train_field` finishes the current step, writes the
+checkpoint (when one is configured) and returns the field with ``interrupted = True``; a second
+Ctrl-C raises :class:`KeyboardInterrupt` at once. A callback returning ``True`` also stops.
+
+Checkpoints and saved fields are one ``torch.save`` file of plain containers and tensors,
+loadable with ``torch.load(path, weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .config import FieldConfig, make_config
+from .errors import ConfigError, SatNerfError
+from .models.base import FieldModel, LossContext, SceneInfo
+from .models.registry import build_model
+from .render import RayBatch, render_chunked
+
+__all__ = ["train_field", "TrainedField", "load_field", "FORMAT_NAME", "FORMAT_VERSION", "learning_rate"]
+
+FORMAT_NAME = "lunar-satnerf/field"
+FORMAT_VERSION = 1
+
+
+def learning_rate(cfg, step: int, progress: float) -> float:
+    """Learning rate at ``step`` with ``progress`` of the budget used (see the module docstring)."""
+    tc = cfg.train
+    p = min(max(progress, 0.0), 1.0)
+    lr = tc.lr * (tc.lr_final / tc.lr) ** p
+    if tc.lr_warmup > 0 and step < tc.lr_warmup:
+        lr *= (step + 1) / tc.lr_warmup
+    return lr
+
+
+def psnr_from_mse(mse: float) -> float:
+    """``-10 log10(mse)`` for intensities normalised to a peak of 1 (inf for ``mse = 0``)."""
+    return float("inf") if mse <= 0 else -10.0 * math.log10(mse)
+
+
+# ---------------------------------------------------------------------------------------------
+# the trained field
+
+
+class TrainedField:
+    """A trained (or loaded) field with what it needs to render and make products.
+
+    Attributes
+    ----------
+    model:
+        The :class:`~lunar_satnerf.models.base.FieldModel`.
+    config:
+        Its :class:`~lunar_satnerf.config.FieldConfig`.
+    scene:
+        The :class:`~lunar_satnerf.models.base.SceneInfo` (normalisation, suns, images).
+    history:
+        List of records ``{"iter", "seconds", "loss", "psnr", ...}`` (``psnr`` of the training
+        batches since the previous record, in dB for intensities normalised to the 99.9th
+        percentile of the training pixels; ``iter`` counts completed steps).
+    dataset_dir:
+        The dataset it was trained on (renders of held-out views and default grids read it).
+    step, seconds:
+        Completed steps and training seconds.
+    interrupted:
+        Training stopped early (Ctrl-C or a callback).
+    occupancy:
+        The :class:`~lunar_satnerf.sampling.OccupancyGrid` of occupancy-sampled models, else ``None``.
+    skipped_steps:
+        Steps whose loss was not finite and that were skipped (0 in a healthy run).
+    """
+
+    def __init__(self, model: FieldModel, config: FieldConfig, scene: SceneInfo, *, history=None,
+                 dataset_dir=None, step: int = 0, seconds: float = 0.0, interrupted: bool = False,
+                 occupancy=None, skipped_steps: int = 0):
+        self.model = model
+        self.config = config
+        self.scene = scene
+        self.history = list(history or [])
+        self.dataset_dir = Path(dataset_dir) if dataset_dir is not None else None
+        self.step = int(step)
+        self.seconds = float(seconds)
+        self.interrupted = bool(interrupted)
+        self.occupancy = occupancy
+        self.skipped_steps = int(skipped_steps)
+        self._dataset = None
+
+    def __repr__(self) -> str:
+        return (f"TrainedField(model={self.config.model!r}, quality={self.config.quality!r}, step={self.step}, "
+                f"seconds={self.seconds:.1f}, dataset={str(self.dataset_dir)!r})")
+
+    # ---- context ---------------------------------------------------------------------------
+    @property
+    def normalization(self):
+        """The scene's :class:`~lunar_satnerf.rays.SceneNormalization`."""
+        return self.scene.normalization
+
+    @property
+    def device(self) -> torch.device:
+        p = next(iter(self.model.parameters()), None)
+        return p.device if p is not None else torch.device("cpu")
+
+    @property
+    def dataset(self):
+        """The :class:`~lunar_satnerf.dataset.Dataset` it was trained on (loaded on first use)."""
+        if self._dataset is None:
+            from .dataset import load_dataset
+
+            if self.dataset_dir is None:
+                raise SatNerfError("this field does not know its dataset directory; pass cameras and grids explicitly")
+            self._dataset = load_dataset(self.dataset_dir)
+        return self._dataset
+
+    # ---- rendering ------------------------------------------------------------------------
+    def render_rays(self, bundle, sun_direction=None, *, image: int = 0, shadow_free: bool = False,
+                    sun_normalized=None, chunk: int | None = None, **kw) -> dict:
+        """Render a :class:`~lunar_satnerf.rays.RayBundle` (normalised rays) without gradients.
+
+        ``sun_direction`` is a body-fixed unit vector (or ``sun_normalized`` one in the
+        normalised frame, or the mean training sun when both are ``None``); ``image`` the index
+        for per-image terms. Returns per-ray numpy arrays: ``radiance`` (I/F), ``depth``
+        (metres along the ray from the bundle's origins), ``depth_std`` (m), ``opacity``,
+        ``valid`` and whatever other channels the model has (``albedo`` in normalised units
+        times the intensity scale, ``visibility``, ...). Invalid rays get NaN.
+        """
+        from .rays import RayBundle
+
+        if not isinstance(bundle, RayBundle):
+            raise SatNerfError(f"render_rays wants a RayBundle, got {type(bundle).__name__}")
+        dev = self.device
+        t = bundle.to_torch(device=dev)
+        n = len(bundle)
+        sun = self._sun_tensor(sun_direction, sun_normalized).to(dev)
+        rays = RayBatch(t["origins"], t["dirs"], t["near"], t["far"], sun.expand(n, 3).contiguous(),
+                        torch.full((n,), int(image), dtype=torch.long, device=dev))
+        valid = t["valid"]
+        out = {}
+        if bool(valid.any()):
+            res = render_chunked(self.model, rays.select(valid), self.config.sampling, chunk=chunk,
+                                 shadow_free=shadow_free, occupancy=self.occupancy, **kw)
+            for k, v in res.items():
+                full = torch.full((n, *v.shape[1:]), float("nan"), dtype=torch.float64)
+                full[valid.cpu()] = v.double().cpu()
+                out[k] = full.numpy()
+        else:
+            for k in ("radiance", "depth", "depth_var", "opacity", "median_depth"):
+                out[k] = np.full(n, np.nan)
+        s = self.normalization.scale
+        scale = self.scene.intensity_scale
+        result = {"valid": bundle.valid.copy()}
+        for k, v in out.items():
+            if k in ("depth", "median_depth"):
+                result[k] = v * s
+            elif k == "depth_var":
+                result["depth_std"] = np.sqrt(np.clip(v, 0.0, None)) * s
+            elif k in ("radiance", "albedo"):
+                result[k] = v * scale
+            else:
+                result[k] = v
+        return result
+
+    def _sun_tensor(self, sun_direction, sun_normalized) -> torch.Tensor:
+        if sun_normalized is not None:
+            v = np.asarray(sun_normalized, dtype=np.float64).reshape(3)
+        elif sun_direction is not None:
+            v = self.normalization.sun_to_normalized(np.asarray(sun_direction, dtype=np.float64).reshape(1, 3))[0]
+        else:
+            train = list(self.scene.train_images) or list(range(self.scene.n_images))
+            v = self.scene.sun[train].double().mean(0).numpy()
+        nv = np.linalg.norm(v)
+        if not np.isfinite(nv) or nv < 1e-12:
+            raise SatNerfError(f"sun direction {v.tolist()} is not a usable unit vector")
+        return torch.tensor(v / nv, dtype=torch.float32)
+
+    def render_view(self, camera, *, sun_direction=None, image: int = 0, shadow_free: bool = False,
+                    step: float = 1.0, chunk: int | None = None) -> dict:
+        """Render what ``camera`` sees: ``{name: (rows, cols) float64}`` (see :meth:`render_rays`).
+
+        ``step`` > 1 renders every ``step``-th pixel. A novel view is any camera; a relit view
+        passes another ``sun_direction`` (body-fixed); a shadow-free view ``shadow_free=True``.
+        """
+        from .rays import camera_rays
+
+        bundle, shape = camera_rays(camera, self.normalization, step=step)
+        out = self.render_rays(bundle, sun_direction, image=image, shadow_free=shadow_free, chunk=chunk)
+        return {k: v.reshape(shape) for k, v in out.items()}
+
+    def render_image(self, index: int, *, shadow_free: bool = False, sun_direction=None, step: float = 1.0,
+                     chunk: int | None = None) -> dict:
+        """Render dataset image ``index`` with its camera and (unless given) its sun."""
+        ds = self.dataset
+        if not 0 <= index < len(ds.images):
+            raise SatNerfError(f"image index {index} is out of range: the dataset has {len(ds.images)} images")
+        sun = ds.images[index].sun_direction if sun_direction is None else sun_direction
+        return self.render_view(ds.load_camera(index), sun_direction=sun, image=index, shadow_free=shadow_free,
+                                step=step, chunk=chunk)
+
+    def evaluate(self, split: str = "test", indices=None, step: float = 1.0) -> dict:
+        """PSNR and SSIM of rendered dataset views (see :func:`lunar_satnerf.evaluate.evaluate_views`)."""
+        from .evaluate import evaluate_views
+
+        return evaluate_views(self, split=split, indices=indices, step=step)
+
+    # ---- products -------------------------------------------------------------------------
+    def default_grid(self):
+        """The map grid of the dataset's site and bounds at a posting derived from its GSD."""
+        from .products import default_grid
+
+        return default_grid(self)
+
+    def extract_dem(self, grid=None, *, method: str = "expected", min_opacity: float = 0.5,
+                    batch_rays: int = 16384, progress: bool = False):
+        """Heights on ``grid`` (default :meth:`default_grid`) as a :class:`dem.DEM`.
+
+        See :func:`lunar_satnerf.products.extract_dem` (``method`` ``"expected"`` or
+        ``"median"``; cells with opacity below ``min_opacity`` become NaN).
+        """
+        from .products import extract_dem
+
+        return extract_dem(self, grid, method=method, min_opacity=min_opacity, batch_rays=batch_rays,
+                           progress=progress)
+
+    def ortho_products(self, grid=None, *, sun_direction=None, method: str = "expected",
+                       min_opacity: float = 0.5, batch_rays: int = 16384, progress: bool = False):
+        """Height, albedo, shadow-free, uncertainty and opacity maps on one grid.
+
+        See :func:`lunar_satnerf.products.render_grid`.
+        """
+        from .products import render_grid
+
+        return render_grid(self, grid, sun_direction=sun_direction, method=method, min_opacity=min_opacity,
+                           batch_rays=batch_rays, progress=progress)
+
+    # ---- files ----------------------------------------------------------------------------
+    def state(self, optimizer=None, generator=None) -> dict:
+        """The checkpoint dictionary (plain containers and tensors)."""
+        d = {
+            "format": FORMAT_NAME, "version": FORMAT_VERSION,
+            "config": self.config.to_dict(), "scene": self.scene.to_dict(),
+            "dataset_dir": None if self.dataset_dir is None else str(self.dataset_dir),
+            "model_state": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
+            "occupancy": None if self.occupancy is None else {
+                "state": {k: v.detach().cpu() for k, v in self.occupancy.state_dict().items()},
+                "res": list(self.occupancy.res), "threshold": self.occupancy.threshold,
+                "step": self.occupancy.step, "decay": self.occupancy.decay},
+            "history": [dict(h) for h in self.history], "step": self.step, "seconds": self.seconds,
+            "interrupted": self.interrupted, "skipped_steps": self.skipped_steps,
+        }
+        if optimizer is not None:
+            d["optimizer"] = optimizer.state_dict()
+        if generator is not None:
+            d["rng"] = generator.get_state()
+        return d
+
+    def save(self, path) -> Path:
+        """Write the field to ``path`` (a ``torch.save`` file; written to a temporary name and
+        renamed). Returns the path."""
+        return _atomic_save(self.state(), path)
+
+
+def _atomic_save(obj: dict, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _read_checkpoint(path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise SatNerfError(f"field file {path} does not exist; give the path written by TrainedField.save or "
+                           "a training checkpoint")
+    try:
+        d = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a corrupt file
+        raise SatNerfError(f"cannot read field file {path}: {type(exc).__name__}: {exc}") from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
+        raise SatNerfError(f"{path} is not a lunar-satnerf field file (format {FORMAT_NAME!r})")
+    if int(d.get("version", 0)) > FORMAT_VERSION:
+        raise SatNerfError(f"{path} has field-file version {d['version']}, newer than this software reads "
+                           f"({FORMAT_VERSION}); upgrade lunar-satnerf")
+    return d
+
+
+def _build_from_state(d: dict, device=None, dataset=None, anchors=()) -> TrainedField:
+    from .sampling import OccupancyGrid
+
+    cfg = FieldConfig.from_dict(d["config"])
+    scene = SceneInfo.from_dict(d["scene"])
+    scene.dataset = dataset
+    model = build_model(cfg, scene, anchors)
+    missing, unexpected = model.load_state_dict(d["model_state"], strict=False)
+    if missing or unexpected:
+        raise SatNerfError(f"the saved field does not match model {cfg.model!r}: missing {list(missing)[:3]}, "
+                           f"unexpected {list(unexpected)[:3]}")
+    occ = None
+    if d.get("occupancy") is not None:
+        o = d["occupancy"]
+        lo, hi = scene.box
+        occ = OccupancyGrid(lo, hi, o["res"], o["threshold"], o["step"], o["decay"])
+        occ.load_state_dict(o["state"])
+    field_ = TrainedField(model, cfg, scene, history=d.get("history"), dataset_dir=d.get("dataset_dir"),
+                          step=d.get("step", 0), seconds=d.get("seconds", 0.0),
+                          interrupted=d.get("interrupted", False), occupancy=occ,
+                          skipped_steps=d.get("skipped_steps", 0))
+    if device is not None:
+        field_.model.to(device)
+        if occ is not None:
+            occ.to(device)
+    field_.model.eval()
+    return field_
+
+
+def load_field(path, device=None) -> TrainedField:
+    """Read a field written by :meth:`TrainedField.save` (or a training checkpoint)."""
+    return _build_from_state(_read_checkpoint(path), device=device)
+
+
+# ---------------------------------------------------------------------------------------------
+# training
+
+
+class _StopFlag:
+    """SIGINT handling for the training loop (main thread only)."""
+
+    def __init__(self):
+        self.stop = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        self.stop = True
+        # a second Ctrl-C interrupts at once
+        signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.default_int_handler)
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        return False
+
+
+@dataclass
+class _Window:
+    """Running sums between history records."""
+
+    loss: float = 0.0
+    mse: float = 0.0
+    n: int = 0
+    terms: dict = field(default_factory=dict)
+
+    def add(self, loss: float, mse: float, terms: dict) -> None:
+        self.loss += loss
+        self.mse += mse
+        self.n += 1
+        for k, v in terms.items():
+            self.terms[k] = self.terms.get(k, 0.0) + v
+
+    def record(self, step: int, seconds: float, lr: float) -> dict:
+        n = max(self.n, 1)
+        rec = {"iter": int(step), "seconds": float(seconds), "loss": self.loss / n,
+               "psnr": psnr_from_mse(self.mse / n), "lr": float(lr)}
+        rec.update({k: v / n for k, v in self.terms.items()})
+        self.loss, self.mse, self.n, self.terms = 0.0, 0.0, 0, {}
+        return rec
+
+
+def _resolve_device(device):
+    if device is None:
+        return torch.device("cpu")
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device {device!r} requested but CUDA is not available; use device='cpu'")
+    return dev
+
+
+def train_field(dataset_dir, model: str = "snerf", *, max_seconds: float | None = None, iters: int | None = None,
+                seed: int = 0, quality: str = "standard", anchors=None, progress: bool = True,
+                callback: Callable | None = None, checkpoint=None, resume=None, device=None,
+                **overrides) -> TrainedField:
+    """Train a field on the dataset directory ``dataset_dir``.
+
+    Parameters
+    ----------
+    dataset_dir:
+        A dataset directory (``scene.json``; see ``docs/formats.md``).
+    model:
+        A registered model name (:data:`lunar_satnerf.models.registry.MODELS`): ``nerf``,
+        ``rff``, ``gaussnerf``, ``snerf``, ``satnerf`` (and models registered later).
+    max_seconds, iters:
+        Budgets (see the module docstring); ``iters`` also sets the schedule's length.
+    seed:
+        Seeds initialisation, batching and sampling.
+    quality:
+        ``draft``, ``standard`` or ``fine`` (:data:`lunar_satnerf.config.QUALITY_CHANGES`).
+    anchors:
+        Passed to the model's builder (``None``: the model's default). Density models refuse a
+        non-empty value with :class:`ConfigError`.
+    progress:
+        Show a tqdm progress bar with loss and PSNR.
+    callback:
+        ``callback(record, field)`` after every history record (``field`` is the
+        :class:`TrainedField` being trained); a return value of ``True`` stops training. Its
+        time is not counted in ``seconds``.
+    checkpoint:
+        Path of a checkpoint file rewritten every ``checkpoint_every`` steps, at the end and on
+        interruption.
+    resume:
+        Path of a checkpoint to continue from (its configuration is used; ``iters`` may extend
+        it, other overrides are refused).
+    device:
+        ``"cpu"`` (default) or a CUDA device.
+    **overrides:
+        Flat configuration changes (:func:`lunar_satnerf.config.make_config`), e.g.
+        ``kind="hash"``, ``hidden=64``, ``batch_rays=2048``, ``shading="lunar-lambert"``.
+
+    Returns
+    -------
+    :class:`TrainedField`.
+    """
+    from .dataset import load_dataset
+    from .rays import SceneNormalization, dataset_rays
+    from .sampling import OccupancyGrid
+
+    if max_seconds is not None and not max_seconds > 0:
+        raise ConfigError(f"max_seconds must be > 0, got {max_seconds}")
+    if iters is not None and (isinstance(iters, bool) or int(iters) != iters or iters < 1):
+        raise ConfigError(f"iters must be a positive integer, got {iters!r}")
+    dev = _resolve_device(device)
+    ds = load_dataset(dataset_dir)
+    state = None
+    if resume is not None:
+        state = _read_checkpoint(resume)
+        if overrides:
+            raise ConfigError(f"resume uses the checkpoint's configuration; drop the overrides {sorted(overrides)}")
+        cfg = FieldConfig.from_dict(state["config"])
+        if cfg.model != model and model != "snerf":
+            raise ConfigError(f"checkpoint {resume} holds model {cfg.model!r}, not {model!r}")
+        if iters is not None:
+            cfg = cfg.with_changes(iters=int(iters))
+    else:
+        cfg = make_config(model, quality, seed=seed, **({"iters": int(iters)} if iters is not None else {}),
+                          **overrides)
+    norm = SceneNormalization.from_dataset(ds)
+    train_idx = ds.split_indices("train")
+    torch.manual_seed(cfg.seed)
+    rays = dataset_rays(ds, norm, train_idx, max_rays_per_image=cfg.train.max_rays_per_image or None,
+                        seed=cfg.seed)
+    scene = SceneInfo(normalization=norm, n_images=len(ds.images), sun=rays.sun,
+                      effects=tuple(ds.effects) if "effects" in ds.manifest else None,
+                      reflectance=ds.reflectance, image_names=tuple(r.name for r in ds.images),
+                      train_images=tuple(train_idx), intensity_scale=rays.intensity_scale, gsd_m=ds.gsd_m,
+                      dataset=ds)
+    if state is not None:
+        field_ = _build_from_state(state, device=dev, dataset=ds, anchors=anchors)
+        field_.scene.dataset = ds
+        field_.dataset_dir = Path(dataset_dir)
+        field_.interrupted = False
+        net = field_.model
+        occ = field_.occupancy
+    else:
+        net = build_model(cfg, scene, anchors).to(dev)
+        occ = None
+        if net.uses_occupancy():
+            lo, hi = scene.box
+            step = float(torch.mean(rays.far - rays.near)) / cfg.sampling.n_coarse
+            occ = OccupancyGrid(lo, hi, cfg.sampling.occupancy_resolution, cfg.sampling.occupancy_threshold,
+                                max(step, 1e-9)).to(dev)
+        field_ = TrainedField(net, cfg, scene, dataset_dir=dataset_dir, occupancy=occ)
+    field_._dataset = ds
+    net.train()
+
+    opt = torch.optim.Adam(net.param_groups(cfg.train.lr, cfg.train.grid_lr_scale), lr=cfg.train.lr,
+                           betas=(0.9, 0.99), eps=cfg.train.adam_eps)
+    gen = torch.Generator(device=dev).manual_seed(cfg.seed)
+    if state is not None:
+        if "optimizer" not in state or "rng" not in state:
+            raise SatNerfError(f"{resume} is a saved field, not a training checkpoint (no optimiser state); "
+                               "resume from the file given as checkpoint=")
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["rng"])
+
+    data = {k: getattr(rays, k).to(dev) for k in ("origins", "dirs", "near", "far", "target", "image")}
+    suns = rays.sun.to(dev)
+    n_rays = len(rays)
+    total_iters = cfg.train.iters if (iters is not None or max_seconds is None or state is not None) else None
+    if iters is None and max_seconds is not None and state is None:
+        total_iters = None  # time-bounded run: the schedule follows the clock
+    window = _Window()
+    bar = _progress_bar(progress, total_iters, max_seconds)
+    step = field_.step
+    seconds = field_.seconds
+    lr = learning_rate(cfg, step, 0.0)
+
+    def progress_of(step_, seconds_):
+        parts = []
+        if total_iters is not None:
+            parts.append(step_ / total_iters)
+        if max_seconds is not None:
+            parts.append(seconds_ / max_seconds)
+        return max(parts) if parts else 0.0
+
+    def render_fn(r, **kw):
+        kw.setdefault("occupancy", occ)
+        return net.render_rays(r, cfg.sampling, train=True, generator=gen, **kw)
+
+    def save_checkpoint():
+        if checkpoint is not None:
+            field_.step, field_.seconds = step, seconds
+            _atomic_save(field_.state(opt, gen), checkpoint)
+
+    try:
+        with _StopFlag() as flag:
+            while True:
+                if total_iters is not None and step >= total_iters:
+                    break
+                if max_seconds is not None and seconds >= max_seconds:
+                    break
+                if flag.stop:
+                    field_.interrupted = True
+                    break
+                t0 = time.perf_counter()
+                prog = progress_of(step, seconds)
+                net.on_step(step, prog)
+                lr = learning_rate(cfg, step, prog)
+                for g in opt.param_groups:
+                    g["lr"] = lr * g.get("lr_scale", 1.0)
+                idx = torch.randint(0, n_rays, (cfg.train.batch_rays,), generator=gen, device=dev)
+                batch = RayBatch(data["origins"][idx], data["dirs"][idx], data["near"][idx], data["far"][idx],
+                                 suns[data["image"][idx]], data["image"][idx])
+                target = data["target"][idx]
+                result = net.render_rays(batch, cfg.sampling, train=True, generator=gen, occupancy=occ)
+                loss, terms = net.photometric_loss(result, target)
+                ctx = LossContext(step=step, total=total_iters or 0, rays=batch, result=result, target=target,
+                                  scene=field_.scene, render=render_fn, generator=gen)
+                aux = net.auxiliary_losses(ctx)
+                total = loss + sum(aux.values()) if aux else loss
+                opt.zero_grad(set_to_none=True)
+                if torch.isfinite(total):
+                    total.backward()
+                    if cfg.train.grad_clip > 0:
+                        torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.train.grad_clip)
+                    opt.step()
+                else:
+                    field_.skipped_steps += 1
+                if occ is not None and step % cfg.sampling.occupancy_update_every == 0:
+                    occ.update(net.density, generator=gen)
+                step += 1
+                seconds += time.perf_counter() - t0
+                mse = float(terms.get("mse", loss.detach()))
+                window.add(float(total.detach()), mse,
+                           {k: float(v.detach()) for k, v in aux.items()})
+                last = (total_iters is not None and step >= total_iters) or (
+                    max_seconds is not None and seconds >= max_seconds)
+                if step % cfg.train.log_every == 0 or last or flag.stop:
+                    rec = window.record(step, seconds, lr)
+                    if occ is not None:
+                        rec["occupied"] = occ.fraction()
+                    field_.history.append(rec)
+                    field_.step, field_.seconds = step, seconds
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{rec['loss']:.4g}", psnr=f"{rec['psnr']:.2f}")
+                    if callback is not None:
+                        net.eval()
+                        try:
+                            stop = callback(rec, field_)
+                        finally:
+                            net.train()
+                        if stop is True:
+                            field_.interrupted = True
+                            break
+                if bar is not None:
+                    bar.update(1 if total_iters is not None else 0)
+                    if total_iters is None:
+                        bar.n = int(min(seconds, max_seconds))
+                        bar.refresh()
+                if checkpoint is not None and step % cfg.train.checkpoint_every == 0:
+                    save_checkpoint()
+    finally:
+        if bar is not None:
+            bar.close()
+    field_.step, field_.seconds = step, seconds
+    if field_.history and field_.history[-1]["iter"] != step and window.n:
+        field_.history.append(window.record(step, seconds, lr))
+    save_checkpoint()
+    net.eval()
+    return field_
+
+
+def _progress_bar(enabled: bool, total_iters, max_seconds):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    if total_iters is not None:
+        return tqdm(total=total_iters, desc="training", unit="step", leave=False)
+    return tqdm(total=int(math.ceil(max_seconds)), desc="training", unit="s", leave=False)

@@ -1,0 +1,165 @@
+"""Models, registry and configuration."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from lunar_satnerf.config import QUALITY_CHANGES, FieldConfig, describe_fields, make_config
+from lunar_satnerf.encodings import ENCODINGS
+from lunar_satnerf.errors import ConfigError
+from lunar_satnerf.models import MODELS, SceneInfo, build_model, model_names
+from lunar_satnerf.models.satnerf import solar_correction_rays
+from lunar_satnerf.rays import SceneNormalization
+from lunar_satnerf.render import RayBatch
+
+DENSITY_MODELS = ("nerf", "rff", "gaussnerf", "snerf", "satnerf")
+
+
+def _scene(effects=("cast_shadows",)):
+    norm = SceneNormalization(lon=3.0, lat=26.0, east=(-50.0, 50.0), north=(-50.0, 50.0), altitude=(-15.0, 15.0))
+    sun = torch.nn.functional.normalize(torch.tensor([[0.3, 0.2, 0.9], [-0.5, 0.1, 0.8]]), dim=-1)
+    return SceneInfo(norm, 2, sun, effects=effects)
+
+
+def _inputs(n=11):
+    g = torch.Generator().manual_seed(0)
+    x = (torch.rand(n, 3, generator=g) - 0.5) * torch.tensor([1.6, 1.6, 0.4])
+    d = torch.nn.functional.normalize(torch.rand(n, 3, generator=g) - torch.tensor([0.5, 0.5, 2.0]), dim=-1)
+    sun = torch.nn.functional.normalize(torch.tensor([[0.3, 0.2, 0.9]]).expand(n, 3), dim=-1)
+    return x, d, sun, torch.zeros(n, dtype=torch.long)
+
+
+def test_registry_is_constant_and_complete():
+    assert set(DENSITY_MODELS) <= set(model_names())
+    with pytest.raises(TypeError):
+        MODELS["mine"] = MODELS["nerf"]  # a read-only mapping
+    with pytest.raises(ConfigError, match="unknown model 'nerv'; use one of"):
+        make_config("nerv")
+
+
+@pytest.mark.parametrize("model", DENSITY_MODELS)
+@pytest.mark.parametrize("kind", ENCODINGS)
+def test_every_model_on_every_encoding(model, kind, tiny):
+    cfg = make_config(model, "draft", kind=kind, **tiny)
+    net = build_model(cfg, _scene())
+    out = net(*_inputs())
+    assert out["sigma"].shape == (11,) and out["radiance"].shape == (11,)
+    for v in out.values():
+        assert torch.isfinite(v).all()
+    assert torch.all(out["sigma"] >= 0) and torch.all((out["radiance"] >= 0) & (out["radiance"] <= 2))
+    (out["sigma"].sum() + out["radiance"].sum()).backward()
+    assert all(torch.isfinite(p.grad).all() for p in net.parameters() if p.grad is not None)
+
+
+@pytest.mark.parametrize("model", DENSITY_MODELS)
+def test_physically_shaded_variant_trains_through_the_normal(model, tiny):
+    cfg = make_config(model, "draft", shading="lunar-lambert", **tiny)
+    net = build_model(cfg, _scene())
+    assert net.physical and net.has_sun_terms
+    out = net(*_inputs())
+    assert torch.isfinite(out["radiance"]).all() and "albedo" in out
+    out["radiance"].sum().backward()  # second-order: through the density gradient
+    grads = [p.grad for p in net.trunk.parameters()]
+    assert any(g is not None and float(g.abs().sum()) > 0 for g in grads)
+
+
+def test_normal_from_density_gradient_is_exact_for_a_plane(tiny):
+    """raw density = -(z - a x - b y): the surface normal is (-a, -b, 1) / norm."""
+    cfg = make_config("nerf", "draft", shading="lambert", **tiny)
+    net = build_model(cfg, _scene())
+    a, b = 0.3, -0.2
+
+    def trunk(x):
+        raw = -(x[:, 2] - a * x[:, 0] - b * x[:, 1]) * 10.0
+        return raw, torch.zeros(x.shape[0], cfg.network.feature_dim)
+
+    net._trunk = trunk
+    x, d, sun, img = _inputs()
+    _, _, normal = net._trunk_with_normal(x)
+    expect = torch.nn.functional.normalize(torch.tensor([-a, -b, 1.0]), dim=0).expand_as(normal)
+    torch.testing.assert_close(normal, expect, atol=1e-6, rtol=1e-6)
+    # Lambert shading of that plane is n . sun, times the albedo
+    out = net(x, d, sun, img)
+    torch.testing.assert_close(out["radiance"], out["albedo"] * (expect * sun).sum(-1).clamp_min(0))
+
+
+def test_sun_visibility_follows_the_declared_effects(tiny):
+    on = build_model(make_config("snerf", "draft", **tiny), _scene(("cast_shadows",)))
+    off = build_model(make_config("snerf", "draft", **tiny), _scene(()))
+    real = build_model(make_config("snerf", "draft", **tiny), _scene(None))
+    forced = build_model(make_config("snerf", "draft", sun_visibility="on", **tiny), _scene(()))
+    assert on.use_visibility and not off.use_visibility and real.use_visibility and forced.use_visibility
+    out = off(*_inputs())
+    torch.testing.assert_close(out["visibility"], torch.ones(11))
+
+
+def test_shadow_free_render_is_at_least_as_bright(tiny):
+    net = build_model(make_config("satnerf", "draft", **tiny), _scene())
+    x, d, sun, img = _inputs()
+    with torch.no_grad():
+        normal = net(x, d, sun, img)
+        free = net(x, d, sun, img, shadow_free=True)
+    assert torch.all(free["radiance"] >= normal["radiance"] - 1e-7)
+    torch.testing.assert_close(free["radiance"], free["albedo"])
+    torch.testing.assert_close(free["sigma"], normal["sigma"])
+
+
+def test_density_models_refuse_anchors(tiny):
+    for model in DENSITY_MODELS:
+        cfg = make_config(model, "draft", **tiny)
+        with pytest.raises(ConfigError, match="anchors"):
+            build_model(cfg, _scene(), anchors=("lola",))
+        build_model(cfg, _scene(), anchors=())  # empty is fine
+
+
+def test_solar_correction_rays_pass_through_the_surface_points():
+    scene = _scene()
+    n = 6
+    o = torch.zeros(n, 3)
+    d = torch.tensor([[0.0, 0.0, -1.0]]).expand(n, 3)
+    sun = scene.sun[[0] * n]
+    rays = RayBatch(o, d, torch.full((n,), -0.1), torch.full((n,), 0.1), sun, torch.zeros(n, dtype=torch.long))
+    depth = torch.linspace(-0.05, 0.05, n)
+    sc = solar_correction_rays(scene, rays, depth)
+    assert len(sc) == n
+    torch.testing.assert_close(sc.dirs, -sun)
+    assert torch.all(sc.near < 0) and torch.all(sc.far > 0)  # the point lies inside the slab segment
+    torch.testing.assert_close(sc.origins[:, 2], depth * -1.0)
+
+
+def test_config_overrides_types_and_round_trip():
+    cfg = make_config("satnerf", "fine", hidden=48, kind="hash", occupancy_resolution=[8, 8, 4], seed=3)
+    assert cfg.network.hidden == 48 and cfg.encoding.kind == "hash" and cfg.sampler == "occupancy"
+    assert cfg.train.iters == QUALITY_CHANGES["fine"]["iters"] and cfg.seed == 3
+    assert cfg.sampling.occupancy_resolution == (8, 8, 4)
+    back = FieldConfig.from_dict(cfg.to_dict())
+    assert back == cfg
+    with pytest.raises(ConfigError, match="did you mean hidden"):
+        make_config("nerf", hiden=3)
+    with pytest.raises(ConfigError, match="wants an integer"):
+        make_config("nerf", hidden=3.5)
+    with pytest.raises(ConfigError, match="must be one of"):
+        make_config("nerf", shading="phong")
+    with pytest.raises(ConfigError, match="must be >= 1"):
+        make_config("nerf", batch_rays=0)
+    with pytest.raises(ConfigError, match="unknown quality"):
+        make_config("nerf", "ultra")
+
+
+def test_quality_presets_are_derived_from_one_base():
+    d, s, f = (make_config("snerf", q) for q in ("draft", "standard", "fine"))
+    assert d.train.iters < s.train.iters < f.train.iters
+    changed = {fld.name for fld in dataclasses.fields(d.sampling)
+               if getattr(d.sampling, fld.name) != getattr(s.sampling, fld.name)}
+    assert changed <= set(QUALITY_CHANGES["draft"])
+    assert d.network == s.network == f.network
+
+
+def test_every_option_is_documented():
+    fields = describe_fields("satnerf")
+    assert {"kind", "hidden", "n_coarse", "iters", "shading", "solar_weight"} <= set(fields)
+    for name, info in fields.items():
+        assert len(info["doc"]) > 10, name

@@ -1,0 +1,127 @@
+"""The trainer: every model trains, exact resume, checkpoints, interruption, hard cases."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+
+import numpy as np
+import pytest
+import torch
+
+from lunar_satnerf import load_field, train_field
+from lunar_satnerf.errors import ConfigError, SatNerfError
+from synthetic import make_dataset
+
+MODELS = ("nerf", "rff", "gaussnerf", "snerf", "satnerf")
+
+
+def _finite_run(field):
+    assert field.skipped_steps == 0
+    for rec in field.history:
+        assert math.isfinite(rec["loss"]) and rec["psnr"] > 0, rec
+    for name, p in field.model.named_parameters():
+        assert torch.isfinite(p).all(), name
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_every_model_trains_and_its_loss_falls(model, tiny_dataset, tiny):
+    over = dict(tiny, batch_rays=128, lr=1e-2, lr_final=3e-3)
+    field = train_field(tiny_dataset, model, iters=150, progress=False, **over)
+    assert field.step == 150 and [h["iter"] for h in field.history][-1] == 150
+    assert set(field.history[0]) >= {"iter", "seconds", "loss", "psnr"}
+    _finite_run(field)
+    first = field.history[0]["psnr"]
+    last = np.mean([h["psnr"] for h in field.history[-3:]])
+    assert last > first + 1.0, (model, first, last)
+
+
+def test_resumed_checkpoint_equals_an_uninterrupted_run(tiny_dataset, tiny, tmp_path):
+    over = dict(tiny, kind="hash")  # the occupancy grid and its refreshes are part of the state
+    ref = train_field(tiny_dataset, "satnerf", iters=20, progress=False, seed=4, **over)
+    ckpt = tmp_path / "ckpt.pt"
+    stopped = train_field(tiny_dataset, "satnerf", iters=20, progress=False, seed=4, checkpoint=ckpt,
+                          callback=lambda rec, f: rec["iter"] >= 10, **over)
+    assert stopped.interrupted and stopped.step == 10
+    resumed = train_field(tiny_dataset, "satnerf", iters=20, progress=False, resume=ckpt)
+    assert resumed.step == 20 and not resumed.interrupted
+    for (name, a), b in zip(ref.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert torch.equal(ref.occupancy.density, resumed.occupancy.density)
+    assert [h["loss"] for h in ref.history] == [h["loss"] for h in resumed.history]
+
+
+def test_save_load_round_trip_weights_only(tiny_dataset, tiny, tmp_path):
+    field = train_field(tiny_dataset, "snerf", iters=10, progress=False, **tiny)
+    path = field.save(tmp_path / "field.pt")
+    raw = torch.load(path, weights_only=True)  # plain containers and tensors only
+    assert raw["format"] == "lunar-satnerf/field" and raw["step"] == 10
+    back = load_field(path)
+    assert back.config == field.config and back.history == field.history
+    cam = back.dataset.load_camera(0)
+    a = field.render_view(cam, step=4.0)
+    b = back.render_view(cam, step=4.0)
+    np.testing.assert_array_equal(a["radiance"], b["radiance"])
+    with pytest.raises(SatNerfError, match="not a lunar-satnerf field"):
+        torch.save({"x": 1}, tmp_path / "other.pt")
+        load_field(tmp_path / "other.pt")
+    with pytest.raises(SatNerfError, match="does not exist"):
+        load_field(tmp_path / "missing.pt")
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_the_checkpoint(tiny_dataset, tiny, tmp_path):
+    ckpt = tmp_path / "ckpt.pt"
+
+    def interrupt(rec, field):
+        if rec["iter"] == 10:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    field = train_field(tiny_dataset, "nerf", iters=200, progress=False, checkpoint=ckpt, callback=interrupt, **tiny)
+    assert field.interrupted and 10 <= field.step < 200
+    assert load_field(ckpt).step == field.step
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler was restored
+
+
+def test_budgets_progress_bar_and_errors(tiny_dataset, tiny):
+    field = train_field(tiny_dataset, "nerf", max_seconds=1.0, progress=True, **tiny)
+    assert 0 < field.seconds < 3.0 and field.step > 0
+    with pytest.raises(ConfigError, match="anchors"):
+        train_field(tiny_dataset, "snerf", iters=2, anchors=("tiepoints",), progress=False, **tiny)
+    with pytest.raises(ConfigError, match="unknown option"):
+        train_field(tiny_dataset, "snerf", iters=2, progress=False, colour=1)
+    with pytest.raises(ConfigError, match="iters"):
+        train_field(tiny_dataset, "snerf", iters=0, progress=False)
+    with pytest.raises(ConfigError, match="unknown model"):
+        train_field(tiny_dataset, "surfacee", iters=2, progress=False)
+
+
+def test_same_seed_same_parameters(tiny_dataset, tiny):
+    a = train_field(tiny_dataset, "rff", iters=8, seed=7, progress=False, **tiny)
+    b = train_field(tiny_dataset, "rff", iters=8, seed=7, progress=False, **tiny)
+    c = train_field(tiny_dataset, "rff", iters=8, seed=8, progress=False, **tiny)
+    pa, pb, pc = (torch.cat([p.flatten() for p in f.model.parameters()]) for f in (a, b, c))
+    assert torch.equal(pa, pb) and not torch.equal(pa, pc)
+
+
+# ---- hard cases: 200 steps each, losses / gradients / parameters finite ------------------------
+
+HARD = {
+    "all_black": dict(black=(0, 1, 2)),
+    "sun_elevation_0.5deg": dict(sun_elevation=0.5),
+    "single_view": dict(views=1),
+    "grazing_views": dict(off_nadir=80.0),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HARD))
+def test_hard_cases_stay_finite_for_200_steps(case, tmp_path, tiny):
+    """satnerf with lunar-Lambert shading: every term (normals, visibility, ambient, beta, solar
+    correction) is exercised; the learned-shading path is covered by the test above."""
+    root = make_dataset(tmp_path / case, size=16, **{"views": 3, **HARD[case]})
+    over = dict(tiny, log_every=20, solar_fraction=0.5, batch_rays=32)
+    field = train_field(root, "satnerf", iters=200, progress=False, shading="lunar-lambert", **over)
+    _finite_run(field)
+    assert len(field.history) == 10 and "solar_T" in field.history[-1]
+    dem = field.extract_dem(min_opacity=0.0)
+    assert np.isfinite(dem.heights).all()

@@ -113,7 +113,7 @@ class SurfaceOptions:
                        ("auto", "on", "off"))
     lola_weight: float = _f(0.05, "weight of the LOLA anchor loss (mean pseudo-Huber of standardised residuals)")
     tiepoint_weight: float = _f(0.02, "weight of the tie-point anchor loss")
-    curvature_weight: float = _f(1e-3, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)")
+    curvature_weight: float = _f(0.1, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)")
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)")
     albedo_init: float = _f(0.0, "initial albedo in normalised intensity units (0: estimated from the images)")
 
@@ -185,6 +185,9 @@ class SurfaceField(FieldModel):
         self.use_ambient = opts.ambient_mode == "bounce" or (
             opts.ambient_mode == "auto" and (eff is None or "secondary_illumination" in eff))
         self.use_shadows = scene.has_cast_shadows
+        train = list(scene.train_images) or list(range(n))
+        elev = torch.asin(scene.sun[train, 2].double().clamp(-1, 1))
+        self._min_sun_elevation = max(float(elev.min()), 0.0)
         refl = opts.reflectance_model
         if refl == "auto":
             refl = scene.reflectance if scene.reflectance in REFLECTANCE_MODELS else "lunar-lambert"
@@ -228,9 +231,16 @@ class SurfaceField(FieldModel):
         return s_sched * (1.0 + nn.functional.softplus(self.sharpness_extra))
 
     def sun_radius(self) -> float:
-        """Angular radius (rad) of the solar disc used for shadows now."""
+        """Angular radius (rad) of the solar disc used for shadows now.
+
+        Widened by up to ``sun_widen`` early in training (softer shadow edges pass gradients
+        to the occluders), but never beyond a quarter of the lowest training sun's elevation,
+        so that the widened penumbra does not reach flat ground; it shrinks to the true disc
+        with the coarse-to-fine schedule.
+        """
+        true = math.radians(SUN_ANGULAR_RADIUS_DEG)
         widen = 1.0 + (self.opts.sun_widen - 1.0) * (1.0 - self._schedule())
-        return math.radians(SUN_ANGULAR_RADIUS_DEG) * widen
+        return max(true, min(true * widen, 0.25 * self._min_sun_elevation))
 
     # ---- field values ---------------------------------------------------------------------
     def _albedo(self, aev, xy: torch.Tensor) -> torch.Tensor:

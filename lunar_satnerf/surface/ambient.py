@@ -1,0 +1,158 @@
+"""Light scattered by nearby sunlit terrain: one bounce computed from the height field.
+
+The ``surface`` model's ambient term is **one bounce from the height field itself**, not a
+learned low-frequency field. On the Moon there is no sky: the only light that reaches a
+shadowed floor (a permanently shadowed region, PSR) is sunlight reflected by terrain that the
+Sun does reach (Mahanti et al. 2023). A learned field would be a free per-image brightness that
+trades against the albedo (``albedo x ambient`` is all the data constrain) and can absorb
+shading and shadow signal; the bounce is fixed by the geometry, the albedo and the Sun, so it
+has no parameters of its own, vanishes for convex terrain, and lets the floor's albedo be
+recovered where only scattered light informs it.
+
+The terrain is cut into patches (the nodes of a coarse raster of the height field) with centres
+``x``, unit normals ``n`` and areas ``a`` (map cell area over ``n_z``). Patch ``j`` sends toward
+patch ``i`` the radiance factor ``A_j R(mu0_j, cos t_j, alpha_ji) V_j`` of the scene's
+reflectance model (``mu0_j = n_j . s``, emission ``cos t_j = n_j . (x_i - x_j) / r``, phase
+``cos alpha_ji = s . (x_i - x_j) / r``, solar-disc visibility ``V_j``), and the irradiance at
+``i`` in units of the solar irradiance is
+
+.. math::
+
+    E_i = \\sum_{j \\ne i} M_{ij} \\, \\frac{\\max(\\cos t_i, 0) \\max(\\cos t_j, 0) \\, a_j}{\\pi r^2 + a_j}
+          \\; A_j R(\\mu_{0,j}, \\cos t_j, \\alpha_{ji}) V_j,
+
+the point-to-disc form factor (regularised so neighbouring patches stay finite), with ``M_ij``
+the mutual visibility of the two patches: ``j`` rises above the horizon profile of ``i`` in its
+direction and vice versa (horizons marched on the height raster, a few azimuth sectors). A
+surface point receiving ``E`` appears with ``I/F = A R(1, 1, 0) E`` (a Lambertian response to
+diffuse light, scaled by the model's normal albedo). Only one bounce is summed (the next is
+``~A ~ 0.1`` times smaller). The sums are detached and refreshed during training; the model
+multiplies them by its differentiable albedo.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .. import photometry
+
+__all__ = ["PatchGeometry", "patch_geometry", "one_bounce_irradiance", "AmbientRaster"]
+
+_VIS_TOL = math.radians(0.5)
+
+
+@dataclass
+class PatchGeometry:
+    """Pair quantities of ``M`` patches (all ``(M, M)``, receiver ``i`` by source ``j``).
+
+    ``form``: the visibility-masked, regularised form factor; ``cos_src``: the emission cosine
+    at the source toward the receiver; ``unit``: unit vectors ``(M, M, 3)`` from source to
+    receiver.
+    """
+
+    form: torch.Tensor
+    cos_src: torch.Tensor
+    unit: torch.Tensor
+
+
+@torch.no_grad()
+def patch_geometry(points: torch.Tensor, normals: torch.Tensor, area: torch.Tensor, height_fn=None,
+                   azimuths: int = 16, step: float | None = None, steps: int = 0) -> PatchGeometry:
+    """Form factors and mutual visibility of patches (see the module docstring).
+
+    Parameters
+    ----------
+    points, normals:
+        ``(M, 3)`` patch centres (normalised units) and unit normals.
+    area:
+        ``(M,)`` patch areas.
+    height_fn:
+        Callable ``xy (K, 2) -> heights (K,)`` used for the horizon profiles; ``None`` skips the
+        visibility test (every pair facing each other counts).
+    azimuths, step, steps:
+        Horizon profile sectors, march step and number of steps.
+    """
+    m = points.shape[0]
+    d = points[None, :, :] - points[:, None, :]  # d[i, j] = x_j - x_i
+    r = d.norm(dim=-1)
+    eye = torch.eye(m, dtype=torch.bool, device=points.device)
+    r = torch.where(eye, torch.ones_like(r), r)
+    cos_i = (d * normals[:, None, :]).sum(-1) / r
+    cos_j = -(d * normals[None, :, :]).sum(-1) / r
+    ok = (cos_i > 0) & (cos_j > 0) & ~eye
+    if height_fn is not None and steps > 0:
+        az = (torch.arange(azimuths, dtype=points.dtype, device=points.device) + 0.5) * (2 * math.pi / azimuths)
+        dist = step * torch.arange(1, steps + 1, dtype=points.dtype, device=points.device)
+        qe = points[:, 0, None, None] + torch.sin(az)[None, :, None] * dist[None, None, :]
+        qn = points[:, 1, None, None] + torch.cos(az)[None, :, None] * dist[None, None, :]
+        qu = height_fn(torch.stack([qe, qn], -1).reshape(-1, 2)).view(m, azimuths, steps)
+        elev = torch.atan2(qu - points[:, 2, None, None], dist[None, None, :])
+        prof = torch.cummax(elev, dim=2).values  # (M, K, S): horizon up to each step
+        dh = torch.hypot(d[..., 0], d[..., 1])
+        elev_ij = torch.atan2(d[..., 2], dh)
+        az_ij = torch.remainder(torch.atan2(d[..., 0], d[..., 1]), 2 * math.pi)
+        k = torch.clamp((az_ij / (2 * math.pi / azimuths)).long(), max=azimuths - 1)
+        s = torch.clamp(torch.floor(dh / step).long() - 2, min=-1, max=steps - 1)
+        ii = torch.arange(m, device=points.device)[:, None].expand(m, m)
+        hor = prof[ii, k, s.clamp(min=0)]
+        hor = torch.where(s >= 0, hor, torch.full_like(hor, -math.inf))
+        vis = elev_ij >= hor - _VIS_TOL
+        ok &= vis & vis.T
+    form = torch.where(ok, cos_i * cos_j * area[None, :] / (math.pi * r * r + area[None, :]), torch.zeros_like(r))
+    unit = -d / r[..., None]  # from source j to receiver i
+    return PatchGeometry(form=form, cos_src=torch.where(ok, cos_j, torch.zeros_like(r)), unit=unit)
+
+
+@torch.no_grad()
+def one_bounce_irradiance(geom: PatchGeometry, albedo: torch.Tensor, normals: torch.Tensor, sun: torch.Tensor,
+                          visibility: torch.Tensor, model: str = "lunar-lambert", **params) -> torch.Tensor:
+    """Scattered irradiance ``E`` ``(M,)`` (solar-irradiance units) on every patch for one sun.
+
+    ``albedo`` ``(M,)`` physical (normal) albedo, ``sun`` ``(3,)`` unit vector toward the Sun,
+    ``visibility`` ``(M,)`` the solar-disc fraction at each patch.
+    """
+    mu0 = (normals * sun).sum(-1)
+    src = albedo * torch.clamp(mu0, min=0.0) * visibility
+    lit = torch.nonzero(src > 0).flatten()
+    if lit.numel() == 0:
+        return torch.zeros_like(albedo)
+    cos_a = (geom.unit[:, lit, :] * sun).sum(-1)  # (M, L): sun vs direction source -> receiver
+    alpha = torch.rad2deg(torch.arccos(torch.clamp(cos_a, -1.0, 1.0)))
+    cos_src = geom.cos_src[:, lit]
+    r = photometry.reflectance(model, mu0[lit].expand_as(cos_src), cos_src, alpha, **params)
+    w = (albedo * visibility)[lit]
+    return (geom.form[:, lit] * r * w[None, :]).sum(-1)
+
+
+class AmbientRaster:
+    """Per-image ``E`` rasters over a rectangle, with bilinear lookups.
+
+    Parameters
+    ----------
+    values:
+        ``(J, H, W)``: one raster per image (rows along y), already multiplied by ``R(1, 1, 0)``.
+    bounds:
+        ``(x0, x1, y0, y1)`` of the node rectangle (normalised units).
+    """
+
+    def __init__(self, values: torch.Tensor, bounds):
+        self.values = values.detach()
+        self.bounds = tuple(float(b) for b in bounds)
+
+    def __call__(self, image: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
+        """``E`` ``(B,)`` at points ``xy (B, 2)`` of images ``image (B,)`` (int)."""
+        x0, x1, y0, y1 = self.bounds
+        _, h, w = self.values.shape
+        gx = ((xy[:, 0] - x0) / (x1 - x0) * (w - 1)).clamp(0, w - 1)
+        gy = ((xy[:, 1] - y0) / (y1 - y0) * (h - 1)).clamp(0, h - 1)
+        ix = torch.clamp(gx.floor().long(), max=w - 2)
+        iy = torch.clamp(gy.floor().long(), max=h - 2)
+        tx = (gx - ix).to(self.values.dtype)
+        ty = (gy - iy).to(self.values.dtype)
+        v = self.values
+        top = v[image, iy, ix] * (1 - tx) + v[image, iy, ix + 1] * tx
+        bottom = v[image, iy + 1, ix] * (1 - tx) + v[image, iy + 1, ix + 1] * tx
+        return (top * (1 - ty) + bottom * ty).to(xy.dtype)

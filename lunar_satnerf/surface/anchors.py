@@ -1,0 +1,203 @@
+"""Absolute anchoring of the height field: LOLA shots and triangulated tie points.
+
+Shape from photometry and weak parallax pin the relief but hardly its absolute height (a probe
+here sat 13-26 m low). Points of known height fix it: each anchor ``k`` is a point
+``(x_k, y_k, z_k)`` of the scene's local ENU frame (normalised) with a standard deviation
+``sigma_k``, and the loss is a robust function of the standardised residual
+
+.. math::
+
+    r_k = \\frac{h(x_k, y_k) - z_k}{\\sqrt{\\sigma_k^2 + (|\\nabla h(x_k, y_k)|\\, \\sigma_{xy,k})^2}},
+    \\qquad \\rho(r) = 2\\left(\\sqrt{1 + r^2} - 1\\right),
+
+the pseudo-Huber function: quadratic near 0, linear (bounded influence) beyond, so a few bad
+shots cannot drag the surface and an anchor far from the initial surface still pulls with a
+constant force (a redescending loss such as Cauchy's would let go of it). The slope term turns
+a horizontal position error ``sigma_xy`` into the height error it causes on a slope (the slope
+is taken detached).
+
+* **LOLA** (:func:`lola_anchors`): shots in the scene's bounds; ``sigma`` is LOLA's ~0.1 m range
+  precision floored at a fraction of the GSD (the height field cannot follow a 5 m footprint's
+  sub-GSD detail), ``sigma_xy`` the footprint radius.
+* **Tie points** (:func:`tiepoint_anchors`): points triangulated by the bundle-adjustment layer
+  (:func:`cameras.triangulation.triangulate`), weighted by their reprojection error as Sat-NeRF
+  and DS-NeRF weight their sparse depth: ``sigma = max(err_px, floor) * GSD / sin(angle)``, the
+  height uncertainty of two rays meeting at the triangulation ``angle``.
+
+Heights compared are local ENU ``z`` (the height field's own coordinate), obtained from each
+point's body-fixed position, so the Moon's curvature is accounted for exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..errors import ConfigError
+
+__all__ = ["HeightAnchors", "pseudo_huber", "lola_anchors", "tiepoint_anchors", "LOLA_RANGE_SIGMA_M",
+           "LOLA_FOOTPRINT_RADIUS_M"]
+
+#: LOLA range precision, metres (DESIGN.md: 10 cm; Smith et al. 2010)
+LOLA_RANGE_SIGMA_M = 0.1
+#: LOLA spot radius, metres (5 m footprints)
+LOLA_FOOTPRINT_RADIUS_M = 2.5
+
+
+def pseudo_huber(r: torch.Tensor) -> torch.Tensor:
+    """``2 (sqrt(1 + r^2) - 1)``: ``~ r^2`` for small ``r``, ``~ 2 |r|`` for large."""
+    return 2.0 * (torch.sqrt(1.0 + r * r) - 1.0)
+
+
+@dataclass
+class HeightAnchors:
+    """Points of known height for the height field, in the normalised frame.
+
+    Attributes
+    ----------
+    kind:
+        ``"lola"`` or ``"tiepoints"``.
+    xy:
+        ``(N, 2)`` float32 normalised (east, north).
+    z:
+        ``(N,)`` float32 normalised local-ENU height of each point.
+    sigma:
+        ``(N,)`` float32 height standard deviation, normalised units.
+    sigma_xy:
+        ``(N,)`` float32 horizontal standard deviation, normalised units.
+    info:
+        Counts of points given and kept, and why points were dropped.
+    """
+
+    kind: str
+    xy: torch.Tensor
+    z: torch.Tensor
+    sigma: torch.Tensor
+    sigma_xy: torch.Tensor
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.z.shape[0])
+
+    def standardized_residuals(self, field_) -> torch.Tensor:
+        """``r_k`` (see the module docstring), ``(N,)``, differentiable in the height field."""
+        s = field_(self.xy, order=1)
+        slope2 = (s.hx * s.hx + s.hy * s.hy).detach()
+        sig = torch.sqrt(self.sigma * self.sigma + slope2 * self.sigma_xy * self.sigma_xy)
+        return (s.h - self.z) / sig
+
+    def loss(self, field_) -> torch.Tensor:
+        """Mean pseudo-Huber loss of the standardised residuals (0 for no anchors)."""
+        if len(self) == 0:
+            return torch.zeros((), dtype=self.z.dtype)
+        return pseudo_huber(self.standardized_residuals(field_)).mean()
+
+    @torch.no_grad()
+    def residual_stats(self, field_, metres_per_unit: float) -> dict:
+        """Median, NMAD and max |residual| of ``h - z`` in metres, and the point count."""
+        if len(self) == 0:
+            return {"n": 0}
+        r = (field_(self.xy).h - self.z).double().numpy() * metres_per_unit
+        med = float(np.median(r))
+        return {"n": int(r.size), "median_m": med, "nmad_m": float(1.4826 * np.median(np.abs(r - med))),
+                "max_abs_m": float(np.max(np.abs(r)))}
+
+    def median_height(self) -> float:
+        """Median normalised ``z`` of the anchors (a datum to start the height field from)."""
+        return float(torch.median(self.z))
+
+    def subset(self, mask) -> "HeightAnchors":
+        m = torch.as_tensor(mask, dtype=torch.bool)
+        return HeightAnchors(self.kind, self.xy[m], self.z[m], self.sigma[m], self.sigma_xy[m], dict(self.info))
+
+
+def _from_local(kind: str, enu: np.ndarray, sigma_m: np.ndarray, sigma_xy_m: np.ndarray, norm,
+                bounds_local, info: dict) -> HeightAnchors:
+    enu = np.asarray(enu, dtype=np.float64).reshape(-1, 3)
+    ok = np.all(np.isfinite(enu), axis=1) & np.isfinite(sigma_m) & (sigma_m > 0)
+    info = dict(info)
+    info["dropped_invalid"] = int((~ok).sum())
+    if bounds_local is not None:
+        e0, e1, n0, n1 = bounds_local
+        with np.errstate(invalid="ignore"):
+            inside = (enu[:, 0] >= e0) & (enu[:, 0] <= e1) & (enu[:, 1] >= n0) & (enu[:, 1] <= n1)
+        info["dropped_outside"] = int((ok & ~inside).sum())
+        ok &= inside
+    info["kept"] = int(ok.sum())
+    p = norm.to_normalized(enu[ok])
+    s = float(norm.scale)
+    f32 = torch.float32
+    return HeightAnchors(kind=kind, xy=torch.as_tensor(p[:, :2], dtype=f32), z=torch.as_tensor(p[:, 2], dtype=f32),
+                         sigma=torch.as_tensor(np.asarray(sigma_m)[ok] / s, dtype=f32),
+                         sigma_xy=torch.as_tensor(np.asarray(sigma_xy_m)[ok] / s, dtype=f32), info=info)
+
+
+def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | None = None,
+                 sigma_range_m: float = LOLA_RANGE_SIGMA_M, gsd_floor: float = 0.25,
+                 footprint_radius_m: float = LOLA_FOOTPRINT_RADIUS_M) -> HeightAnchors:
+    """LOLA shots ``(lon, lat, height above the reference sphere)`` as height anchors.
+
+    Parameters
+    ----------
+    lon, lat, height_m:
+        ``(N,)`` degrees (east-positive), degrees, metres (e.g. ``dem.altimetry`` shots).
+    norm:
+        The scene's :class:`lunar_satnerf.rays.SceneNormalization`.
+    bounds_local:
+        ``(e0, e1, n0, n1)`` local metres; shots outside are dropped (default: the normalisation's
+        lateral bounds).
+    gsd_m:
+        Ground sample distance; ``sigma = max(sigma_range_m, gsd_floor * gsd_m)``.
+    """
+    lon = np.asarray(lon, dtype=np.float64).ravel()
+    lat = np.asarray(lat, dtype=np.float64).ravel()
+    hgt = np.asarray(height_m, dtype=np.float64).ravel()
+    if not (lon.shape == lat.shape == hgt.shape):
+        raise ConfigError(f"LOLA lon, lat, height must have the same shape (N,), got {lon.shape}, {lat.shape}, "
+                          f"{hgt.shape}")
+    if bounds_local is None:
+        bounds_local = (*norm.east, *norm.north)
+    enu = norm.frame.lonlat_to_local(lon, lat, hgt) if lon.size else np.zeros((0, 3))
+    sig = max(float(sigma_range_m), gsd_floor * float(gsd_m) if gsd_m else 0.0)
+    return _from_local("lola", enu, np.full(lon.size, sig), np.full(lon.size, float(footprint_radius_m)), norm,
+                       bounds_local, {"given": int(lon.size)})
+
+
+def tiepoint_anchors(points_body, reprojection_px, angle_deg, norm, *, gsd_m: float,
+                     bounds_local=None, px_floor: float = 0.3, max_reprojection_px: float = 2.0,
+                     min_angle_deg: float = 3.0) -> HeightAnchors:
+    """Triangulated tie points (body-fixed metres) as height anchors.
+
+    ``sigma = max(err_px, px_floor) * gsd_m / sin(angle)`` (the height uncertainty of rays
+    meeting at ``angle``), ``sigma_xy = max(err_px, px_floor) * gsd_m``. Points with a
+    reprojection error above ``max_reprojection_px`` or a triangulation angle below
+    ``min_angle_deg`` are dropped (their height is not worth anchoring to).
+
+    Parameters
+    ----------
+    points_body:
+        ``(M, 3)`` body-fixed points, metres (NaN where triangulation failed).
+    reprojection_px:
+        ``(M,)`` RMS reprojection error of each point, pixels.
+    angle_deg:
+        ``(M,)`` largest angle between the point's rays, degrees.
+    """
+    pts = np.asarray(points_body, dtype=np.float64).reshape(-1, 3)
+    err = np.asarray(reprojection_px, dtype=np.float64).ravel()
+    ang = np.asarray(angle_deg, dtype=np.float64).ravel()
+    if not (pts.shape[0] == err.size == ang.size):
+        raise ConfigError(f"tie points: points {pts.shape}, reprojection errors {err.shape} and angles "
+                          f"{ang.shape} must describe the same M points")
+    with np.errstate(invalid="ignore"):
+        good = (err <= max_reprojection_px) & (ang >= min_angle_deg)
+    info = {"given": int(pts.shape[0]), "dropped_quality": int((~good).sum())}
+    pts = np.where(good[:, None], pts, np.nan)
+    e = np.maximum(np.nan_to_num(err, nan=np.inf), px_floor) * float(gsd_m)
+    sigma = e / np.maximum(np.sin(np.radians(np.nan_to_num(ang, nan=0.0))), math.sin(math.radians(min_angle_deg)))
+    enu = norm.frame.to_local(pts) if pts.size else np.zeros((0, 3))
+    if bounds_local is None:
+        bounds_local = (*norm.east, *norm.north)
+    return _from_local("tiepoints", enu, sigma, e, norm, bounds_local, info)

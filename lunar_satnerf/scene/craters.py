@@ -3,9 +3,14 @@
 Profile of a fresh simple crater of diameter ``D`` (radius ``Rc = D / 2``, ``x = r / Rc``), as a
 height change added to the pre-existing surface:
 
-* inside (``x < 1``), a parabolic bowl ``H - d (1 - x^2)`` with ``d = depth_ratio * D`` the
-  depth from rim crest to floor (~0.2 for fresh lunar simple craters, Pike 1974) and
-  ``H = rim_ratio * D`` the rim height above the surroundings (~0.036 D, Pike 1977);
+* inside (``x < 1``), a parabolic bowl whose wall steepens to the angle of repose ``s = tan(a)``
+  and then runs straight up to the rim: with ``d = depth_ratio * D`` the depth from rim crest
+  to floor (~0.2 for fresh lunar simple craters, Pike 1974) and ``H = rim_ratio * D`` the rim
+  height above the surroundings (~0.036 D, Pike 1977), the wall is the line
+  ``H - s Rc (1 - x)`` for ``x >= x_b`` and the floor the parabola ``H - d + s Rc x^2 / (2 x_b)``
+  inside, with ``x_b = 2 (1 - d / (s Rc))`` so that height and slope are continuous. A bowl
+  shallow enough (``d <= s Rc / 2``) is the plain parabola ``H - d (1 - x^2)``; one too deep
+  for its walls (``d >= s Rc``) keeps the parabola and is left to slope relaxation;
 * outside, the ejecta blanket thinning as ``H x^-3`` (McGetchin et al. 1973), tapered smoothly
   to zero at ``x = 3``.
 
@@ -22,6 +27,7 @@ cumulative distribution.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,7 +51,7 @@ class Crater:
 
 
 def crater_profile(x, diameter: float, depth_ratio: float = 0.2, rim_ratio: float = 0.036,
-                   degradation: float = 0.0) -> np.ndarray:
+                   degradation: float = 0.0, max_slope_deg: float = 35.0) -> np.ndarray:
     """Height change (m) at normalised radius ``x = r / (D / 2)`` (any shape) for one crater.
 
     >>> float(crater_profile(0.0, 100.0))         # floor: H - d = (0.036 - 0.2) * 100
@@ -58,7 +64,14 @@ def crater_profile(x, diameter: float, depth_ratio: float = 0.2, rim_ratio: floa
     x = np.abs(np.asarray(x, dtype=np.float64))
     d = depth_ratio * diameter
     rim = rim_ratio * diameter
-    inside = rim - d * (1.0 - x * x)
+    rc = 0.5 * diameter
+    s = math.tan(math.radians(max_slope_deg))
+    ratio = d / (s * rc)
+    if 0.5 < ratio < 1.0:
+        xb = 2.0 * (1.0 - ratio)
+        inside = np.where(x >= xb, rim - s * rc * (1.0 - x), rim - d + s * rc * x * x / (2.0 * xb))
+    else:
+        inside = rim - d * (1.0 - x * x)
     xo = np.maximum(x, 1.0)
     taper = np.clip(1.0 - ((xo - 1.0) / (EJECTA_EXTENT - 1.0)) ** 2, 0.0, 1.0) ** 2
     outside = rim * xo ** -3 * taper
@@ -99,11 +112,13 @@ def sample_population(rng: np.random.Generator, count: int, east_range, north_ra
             for i in order]
 
 
-def add_craters(heights: np.ndarray, east0: float, north0: float, spacing: float, craters) -> np.ndarray:
+def add_craters(heights: np.ndarray, east0: float, north0: float, spacing: float, craters,
+                max_slope_deg: float = 35.0) -> np.ndarray:
     """Superpose crater profiles on a height grid (in place; also returned).
 
     ``heights[i, j]`` is the node at ``east0 + j * spacing``, ``north0 + i * spacing``. Each
-    crater touches only the nodes within its ejecta extent.
+    crater touches only the nodes within its ejecta extent; ``max_slope_deg`` is the walls'
+    angle of repose.
     """
     rows, cols = heights.shape
     for c in craters:
@@ -117,5 +132,6 @@ def add_craters(heights: np.ndarray, east0: float, north0: float, spacing: float
         ee = east0 + spacing * np.arange(j0, j1) - c.east
         nn = north0 + spacing * np.arange(i0, i1) - c.north
         x = np.hypot(nn[:, None], ee[None, :]) / (0.5 * c.diameter)
-        heights[i0:i1, j0:j1] += crater_profile(x, c.diameter, c.depth_ratio, c.rim_ratio, c.degradation)
+        heights[i0:i1, j0:j1] += crater_profile(x, c.diameter, c.depth_ratio, c.rim_ratio, c.degradation,
+                                                max_slope_deg)
     return heights

@@ -40,7 +40,7 @@ def _small() -> SceneSpec:
             roughness=RoughnessSpec(rms_m=0.02, hurst=0.85),
             craters=CraterPopulationSpec(count=30, d_min_m=0.15, d_max_m=1.6, sfd_slope=2.8,
                                          degradation=(0.0, 0.8)),
-            features=(FeatureSpec(east_m=0.6, north_m=-0.3, diameter_m=3.0, degradation=0.05),),
+            features=(FeatureSpec(east_m=0.4, north_m=-0.2, diameter_m=3.6, degradation=0.05),),
         ),
         views=ViewsSpec(count=8, size_px=256, sensor="pinhole", emission_deg=(5.0, 45.0), distance_m=20.0,
                         coverage=1.15, sun=SunSpec(elevation_deg=(25.0, 55.0), azimuth_deg=(60.0, 300.0))),
@@ -62,7 +62,7 @@ def _large() -> SceneSpec:
             craters=CraterPopulationSpec(count=600, d_min_m=5.0, d_max_m=160.0, sfd_slope=2.0,
                                          degradation=(0.0, 0.95)),
             features=(
-                FeatureSpec(east_m=-90.0, north_m=70.0, diameter_m=290.0, degradation=0.05),
+                FeatureSpec(east_m=-80.0, north_m=60.0, diameter_m=345.0, degradation=0.05),
                 FeatureSpec(east_m=185.0, north_m=-160.0, diameter_m=150.0, degradation=0.05),
                 FeatureSpec(east_m=120.0, north_m=210.0, diameter_m=90.0, degradation=0.6),
             ),

@@ -193,6 +193,14 @@ class HeightField:
         return HeightField(blocks, self.east0 + off, self.north0 + off, self.spacing * f, self.body)
 
 
+def _unique(a: np.ndarray) -> np.ndarray:
+    """Sorted unique values of an integer array (sort-based; fast for the small sets here)."""
+    if a.size == 0:
+        return a
+    a = np.sort(a)
+    return a[np.concatenate(([True], a[1:] != a[:-1]))]
+
+
 def _crop_index(grid, east_min, east_max, north_min, north_max):
     rows, cols = grid.shape
     j0 = int(np.clip(math.ceil((east_min - grid.east0) / grid.spacing - 1e-9), 0, cols - 2))
@@ -205,52 +213,65 @@ def _crop_index(grid, east_min, east_max, north_min, north_max):
 def relax_slopes(heights: np.ndarray, spacing: float, max_slope_deg: float, iterations: int = 1000) -> np.ndarray:
     """Let slopes steeper than ``max_slope_deg`` relax, conserving volume (returns a new array).
 
-    Each pass moves material across every steeper-than-critical cell edge (east-west and
-    north-south in turn), 45 % of the excess height difference each way (under half, so a pass
-    never reverses an edge), which conserves the total; passes stop when no edge exceeds the
-    critical slope by more than 1 % or after ``iterations`` passes. This mimics the dry granular
-    flow that keeps lunar crater walls near the angle of repose (~35 deg).
+    Each pass moves material across every steeper-than-critical edge between neighbouring
+    nodes -- east-west, north-south and both diagonals (critical height difference
+    ``sqrt(2)`` times larger there), so no direction is favoured and walls stay round instead
+    of terracing along the grid -- a fraction of the excess height difference each way (small
+    enough that the up to eight edges of a node cannot overshoot), which conserves the total.
+    Passes stop when no edge exceeds the critical slope by more than 1 % or after
+    ``iterations`` passes. This mimics the dry granular flow that keeps lunar crater walls near
+    the angle of repose (~35 deg).
 
-    Only edges next to cells that moved in the previous pass are re-examined, so the cost
+    Only edges next to nodes that moved in the previous pass are re-examined, so the cost
     follows the (small) steep part of the terrain rather than the grid size.
     """
     h = np.array(heights, dtype=np.float64, copy=True)
     rows, cols = h.shape
-    limit = math.tan(math.radians(max_slope_deg)) * spacing
-    tol = 0.01 * limit
+    tan_c = math.tan(math.radians(max_slope_deg))
     flat = h.reshape(-1)
-    # an edge is named by its lower cell (flat index); axis 0 pairs (c, c + cols), axis 1 (c, c + 1)
-    cand = [np.flatnonzero((np.abs(np.diff(h, axis=0)) > limit + tol).ravel()),
-            np.flatnonzero((np.abs(np.diff(h, axis=1)) > limit + tol).ravel())]
-    cand[1] = (cand[1] // (cols - 1)) * cols + cand[1] % (cols - 1) if cols > 1 else cand[1][:0]
-    step = (cols, 1)
+    # edge families: (row step, col step, length in cells); an edge is named by its first node
+    families = [(1, 0, 1.0), (0, 1, 1.0), (1, 1, math.sqrt(2.0)), (1, -1, math.sqrt(2.0))]
+
+    def valid(cells, dr, dc):
+        r, c = np.divmod(cells, cols)
+        return (r + dr >= 0) & (r + dr < rows) & (c + dc >= 0) & (c + dc < cols)
+
+    cand = []
+    for dr, dc, length in families:
+        ok = valid(np.arange(rows * cols), dr, dc)
+        a = np.flatnonzero(ok)
+        diff = flat[a + dr * cols + dc] - flat[a]
+        cand.append(a[np.abs(diff) > tan_c * spacing * length * 1.01])
     for _ in range(int(iterations)):
-        if cand[0].size == 0 and cand[1].size == 0:
+        if all(c.size == 0 for c in cand):
             break
         moved = []
-        for axis in (0, 1):
-            a = cand[axis]
+        for (dr, dc, length), a in zip(families, cand):
             if a.size == 0:
                 continue
-            b = a + step[axis]
+            limit = tan_c * spacing * length
+            b = a + dr * cols + dc
             diff = flat[b] - flat[a]
             excess = np.abs(diff) - limit
-            sel = excess > tol
+            sel = excess > 0.01 * limit
             if not sel.any():
                 continue
             a, b = a[sel], b[sel]
-            t = 0.45 * excess[sel] * np.sign(diff[sel])
+            t = 0.3 * excess[sel] * np.sign(diff[sel])
             np.add.at(flat, b, -t)
             np.add.at(flat, a, t)
             moved.append(a)
             moved.append(b)
         if not moved:
             break
-        cells = np.unique(np.concatenate(moved))
-        r, c = np.divmod(cells, cols)
-        e0 = np.concatenate([cells[r > 0] - cols, cells[r < rows - 1]])
-        e1 = np.concatenate([cells[c > 0] - 1, cells[c < cols - 1]])
-        cand = [np.unique(e0), np.unique(e1)]
+        cells = _unique(np.concatenate(moved))
+        cand = []
+        for dr, dc, _ in families:
+            # edges of this family touching a moved node: starting at it, or ending at it
+            starts = np.concatenate([cells, cells - dr * cols - dc])
+            starts = starts[(starts >= 0) & (starts < rows * cols)]
+            starts = _unique(starts)
+            cand.append(starts[valid(starts, dr, dc)])
     return h
 
 
@@ -297,6 +318,6 @@ def build_terrain(tspec, extent_m, margin_m: float, rng_craters: np.random.Gener
     craters = [c for c in craters if c.diameter >= 2.0 * dx]
     craters += [Crater(f.east_m, f.north_m, f.diameter_m, f.depth_ratio, f.rim_ratio, f.degradation)
                 for f in tspec.features]
-    add_craters(heights, east0, north0, dx, craters)
+    add_craters(heights, east0, north0, dx, craters, 0.97 * tspec.max_slope_deg)
     heights = relax_slopes(heights, dx, tspec.max_slope_deg)
     return HeightField(heights, east0, north0, dx, body), craters

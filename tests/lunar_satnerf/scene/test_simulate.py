@@ -76,6 +76,12 @@ def test_large_truth_dem_matches_the_spec(large):
     h = dem.heights.astype(np.float64)
     assert float(np.nanmax(h) - np.nanmin(h)) == pytest.approx(67.4, abs=1e-4)
     assert iau_family_code(dem.grid.crs) == 30110
+    import shutil
+    import subprocess
+
+    if shutil.which("gdalinfo"):   # GDAL's own reader sees the lunar CRS
+        info = subprocess.run(["gdalinfo", str(large / "truth" / "dem.tif")], capture_output=True, text=True, check=True)
+        assert "Moon (2015)" in info.stdout and "Equidistant Cylindrical" in info.stdout
     # 700 x 700 m (the grid snaps outward by at most a posting)
     x0, y0, x1, y1 = dem.grid.bounds
     assert 700.0 <= x1 - x0 <= 700.0 + 2.5 * dem.grid.res[0]
@@ -310,3 +316,63 @@ def test_a_camera_that_does_not_see_the_scene(tmp_path):
     with pytest.raises(SceneSpecError, match=r"views.explicit\[1\]: the camera does not see the scene"):
         simulate(spec, tmp_path / "blind")
     assert not (tmp_path / "blind").exists()
+
+
+def test_truth_dem_is_the_spec_terrain_to_a_millimetre(large):
+    """Rebuild the terrain from the spec in scene.json: the DEM file holds its heights."""
+    from dem import read_dem
+    from lunar_satnerf.scene.simulate import build_scene, dem_heights
+    from lunar_satnerf.scene.spec import spec_from_dict
+
+    ds = load_dataset(large)
+    spec = spec_from_dict(ds.manifest["truth"]["spec"])
+    built = build_scene(spec)
+    dem = read_dem(large / "truth" / "dem.tif")
+    assert dem.grid == built.grid
+    want = dem_heights(built.hf, built.frame, built.grid)
+    np.testing.assert_allclose(dem.heights, want, atol=1e-3)
+    # the two fixed-point iterations between h and (e, n) have converged
+    np.testing.assert_allclose(dem_heights(built.hf, built.frame, built.grid, iterations=2), want, atol=1e-6)
+
+
+def test_lambert_image_is_albedo_times_mu0(tmp_path):
+    """Two routes to one pixel: the rendered I/F equals A (n . s) with n from the truth DEM."""
+    from dem import read_dem
+
+    spec = {"preset": "large", "effects": [], "reflectance": {"model": "lambert"},
+            "albedo": {"variation": 0.0, "fresh_crater_contrast": 0.0, "mean": 0.1},
+            "views": {"size_px": 48, "explicit": [
+                {"emission_deg": 15.0, "azimuth_deg": 40.0, "sun_elevation_deg": 35.0, "sun_azimuth_deg": 250.0}]}}
+    ds = load_dataset(simulate(spec, tmp_path / "lambert"))
+    dem = read_dem(ds.root / "truth" / "dem.tif")
+    cam = ds.load_camera(0)
+    img = ds.load_image(0)
+    frame = ds.frame
+    s = frame.dirs_to_local(ds.images[0].sun_direction)
+    rng = np.random.default_rng(0)
+    e, n = rng.uniform(-250, 250, (2, 60))
+    d = 0.5 * ds.gsd_m
+
+    def mu0_at(e, n):
+        def height(de, dn):
+            lo, la, _ = frame.local_to_lonlat(np.stack([e + de, n + dn, np.zeros_like(e)], -1))
+            return dem.sample(lo, la)
+        he = (height(d, 0) - height(-d, 0)) / (2 * d)
+        hn = (height(0, d) - height(0, -d)) / (2 * d)
+        nrm = np.stack([-he, -hn, np.ones_like(he)], -1)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        return np.maximum(nrm @ s, 0.0)
+
+    lon, lat, _ = frame.local_to_lonlat(np.stack([e, n, np.zeros_like(e)], -1))
+    h = dem.sample(lon, lat)
+    up = up_from_height(e, n, h, frame.body.radius)
+    pix = cam.project(frame.to_body(np.stack([e, n, up], -1)))
+    c, r = pix[:, 0].astype(int), pix[:, 1].astype(int)
+    got = img[r, c]
+    want = 0.1 * mu0_at(e, n)
+    # where the shading is uniform over a pixel footprint the nearest pixel must agree
+    g = ds.gsd_m
+    spread = np.ptp([mu0_at(e + a, n + b) for a, b in ((g, 0), (-g, 0), (0, g), (0, -g), (0, 0))], axis=0)
+    smooth = spread < 0.04
+    assert smooth.sum() > 15
+    np.testing.assert_allclose(got[smooth], want[smooth], rtol=0.08, atol=0.003)

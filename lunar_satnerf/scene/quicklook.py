@@ -1,7 +1,9 @@
 """The PNG quick-look written beside each dataset: every view and the truth hillshade.
 
-Each tile is scaled to at most ``tile`` pixels (bilinear zoom) and stretched between its 0.5th
-and 99.5th percentiles (a PSR view, mostly dark, is stretched on its own); the last tile is the
+Each tile is scaled to at most ``tile`` pixels (bilinear zoom) and stretched on its own between
+its 0.5th and 99.5th percentiles; where more than 2 % of a view sits at its maximum (a long PSR
+exposure, sunlit terrain saturated) those pixels are left out of the stretch, so the shadowed
+terrain the exposure was made for shows. The last tile is the
 hillshade of the truth DEM (:func:`dem.hillshade`, light from the north-west at 45 deg). Tiles
 sit on a grid of ``ceil(sqrt(n + 1))`` columns on a mid-grey background.
 """
@@ -24,7 +26,11 @@ def _tile(img: np.ndarray, tile: int) -> np.ndarray:
     finite = np.isfinite(a)
     if not finite.any():
         return np.zeros(a.shape, dtype=np.uint8)
-    lo, hi = np.percentile(a[finite], [0.5, 99.5])
+    vals = a[finite]
+    top = vals.max()
+    if np.mean(vals >= top) > 0.02 and np.any(vals < top):
+        vals = vals[vals < top]
+    lo, hi = np.percentile(vals, [0.5, 99.5])
     if hi <= lo:
         hi = lo + 1e-12
     out = np.clip((np.where(finite, a, lo) - lo) / (hi - lo), 0.0, 1.0)

@@ -66,14 +66,19 @@ __all__ = ["bundle_adjust", "BundleResult", "GroundControl", "HeightPrior", "LOS
 
 log = logging.getLogger(__name__)
 
-#: robust losses rho(z) and their derivatives rho'(z), z = |r|^2 / s^2 (scipy's definitions)
+#: robust losses: rho(z), rho'(z) and rho''(z) of z = |r|^2 / s^2 (scipy's definitions)
 LOSSES = {
-    "linear": (lambda z: z, lambda z: np.ones_like(z)),
+    "linear": (lambda z: z, lambda z: np.ones_like(z), lambda z: np.zeros_like(z)),
     "huber": (lambda z: np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0),
-              lambda z: np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))),
-    "soft_l1": (lambda z: 2.0 * (np.sqrt(1.0 + z) - 1.0), lambda z: 1.0 / np.sqrt(1.0 + z)),
-    "cauchy": (np.log1p, lambda z: 1.0 / (1.0 + z)),
+              lambda z: np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0))),
+              lambda z: np.where(z <= 1.0, 0.0, -0.5 / np.maximum(z, 1.0) ** 1.5)),
+    "soft_l1": (lambda z: 2.0 * (np.sqrt(1.0 + z) - 1.0), lambda z: 1.0 / np.sqrt(1.0 + z),
+                lambda z: -0.5 / (1.0 + z) ** 1.5),
+    "cauchy": (np.log1p, lambda z: 1.0 / (1.0 + z), lambda z: -1.0 / (1.0 + z) ** 2),
 }
+
+#: the second-order (Triggs) correction of an observation is used where 1 - kappa exceeds this
+_TRIGGS_MIN_D = 0.05
 
 #: median of |r| for a 2-D isotropic Gaussian of unit standard deviation: sqrt(2 ln 2)
 _RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
@@ -106,19 +111,35 @@ class GroundControl:
 class HeightPrior:
     """Heights of tie points above the body's reference surface, e.g. from a DEM or LOLA.
 
+    Without ``slope`` the anchor is the height itself, ``h(X) = h_k``. With ``slope`` it is the
+    reference surface's tangent plane at ``reference_xyz``,
+
+    .. math:: h(X) = h_k + s_e\\, e \\cdot (X - X_k) + s_n\\, n \\cdot (X - X_k)
+
+    (``e``, ``n`` the local east and north at ``X_k``), so that on sloping ground a point can
+    no longer slide horizontally for free: a DEM or LOLA then also anchors the block in plan.
+
     Attributes
     ----------
     point_index : (K,) int
         Which points are anchored.
     height_m : (K,) float
-        Height above the reference sphere / ellipsoid, metres.
+        Height of the reference surface at ``reference_xyz``, metres above the reference
+        sphere / ellipsoid.
     sigma_m : float or (K,)
         Standard deviation of each height, metres.
+    slope : (K, 2) float, optional
+        ``(dh / d east, dh / d north)`` of the reference surface there (dimensionless).
+    reference_xyz : (K, 3) float, optional
+        Where ``height_m`` and ``slope`` hold (body-fixed metres); default: the points' initial
+        positions.
     """
 
     point_index: np.ndarray
     height_m: np.ndarray
     sigma_m: object = 1.0
+    slope: object = None
+    reference_xyz: object = None
 
 
 @dataclass
@@ -249,10 +270,11 @@ def _surface_normals(xyz: np.ndarray, body):
 class _Anchors:
     """Per-point prior blocks (GCPs and heights) added to ``V`` and ``g_x``."""
 
-    def __init__(self, n_points: int, gcps, heights, body):
+    def __init__(self, n_points: int, gcps, heights, body, points0=None):
         self.body = body
         self.gcp = None
         self.height = None
+        self.slope = None
         if gcps is not None:
             idx = np.asarray(gcps.point_index, dtype=np.int64).reshape(-1)
             xyz = np.asarray(gcps.xyz, dtype=np.float64)
@@ -270,6 +292,24 @@ class _Anchors:
             sig = np.broadcast_to(np.asarray(heights.sigma_m, dtype=np.float64).reshape(-1), idx.shape).copy()
             self._check(idx, n_points, sig, "HeightPrior")
             self.height = (idx, hh, 1.0 / sig**2)
+            self.slope = None
+            if heights.slope is not None:
+                sl = np.asarray(heights.slope, dtype=np.float64)
+                if sl.shape != (idx.size, 2) or not np.all(np.isfinite(sl)):
+                    raise ShapeError(f"HeightPrior.slope must be finite with shape ({idx.size}, 2), got {sl.shape}")
+                ref = heights.reference_xyz if heights.reference_xyz is not None else (
+                    None if points0 is None else points0[idx])
+                ref = np.asarray(ref, dtype=np.float64) if ref is not None else None
+                if ref is None or ref.shape != (idx.size, 3):
+                    raise ShapeError(f"HeightPrior.reference_xyz must have shape ({idx.size}, 3)")
+                ok = np.all(np.isfinite(ref), axis=1)
+                lon, lat, _ = xyz_to_lonlat(np.where(ok[:, None], ref, body.radius), body)
+                lam, phi = np.radians(lon), np.radians(lat)
+                east = np.stack([-np.sin(lam), np.cos(lam), np.zeros_like(lam)], axis=-1)
+                north = np.stack([-np.sin(phi) * np.cos(lam), -np.sin(phi) * np.sin(lam), np.cos(phi)], axis=-1)
+                # a reference that did not triangulate anchors nothing: zero weight
+                self.height = (idx, hh, np.where(ok, 1.0 / sig**2, 0.0))
+                self.slope = (np.where(ok[:, None], ref, 0.0), sl[:, :1] * east + sl[:, 1:] * north)
 
     @staticmethod
     def _check(idx, n_points, sig, name):
@@ -287,9 +327,19 @@ class _Anchors:
         if self.height is not None:
             idx, hh, w = self.height
             use = active_pts[idx]
-            h, _ = _surface_normals(points[idx[use]], self.body)
-            c += float(np.sum(w[use] * (h - hh[use]) ** 2))
+            r, _ = self._height_residual(points, idx, hh, use)
+            c += float(np.sum(w[use] * r**2))
         return c
+
+    def _height_residual(self, points, idx, hh, use):
+        """``h(X) - h_ref`` (tangent-plane reference with a slope) and its gradient ``(K, 3)``."""
+        h, n = _surface_normals(points[idx[use]], self.body)
+        r = h - hh[use]
+        if self.slope is not None:
+            ref, grad_plane = self.slope
+            r = r - np.sum(grad_plane[use] * (points[idx[use]] - ref[use]), axis=1)
+            n = n - grad_plane[use]
+        return r, n
 
     def add(self, points, active_pts, V, gx):
         """Add the anchors' Gauss-Newton blocks to ``V (M, 3, 3)`` and ``gx (M, 3)`` in place."""
@@ -304,9 +354,9 @@ class _Anchors:
             idx, hh, w = self.height
             use = active_pts[idx]
             i = idx[use]
-            h, n = _surface_normals(points[i], self.body)
+            r, n = self._height_residual(points, idx, hh, use)
             V += sum_by_index(i, w[use][:, None, None] * n[:, :, None] * n[:, None, :], m)
-            gx += sum_by_index(i, (w[use] * (h - hh[use]))[:, None] * n, m)
+            gx += sum_by_index(i, (w[use] * r)[:, None] * n, m)
 
 
 class _Layout:
@@ -394,7 +444,8 @@ class _Problem:
         self.m = n_points
         self.free = free  # (C,) bool: camera parameters are adjusted
         self.anchors = anchors
-        self.rho, self.drho = LOSSES[loss]
+        self.loss_name = loss
+        self.rho, self.drho, self.d2rho = LOSSES[loss]
         self.sigma0 = sigma0
         self.prior_sigma_px = prior_sigma_px
         self.pmax = max([c.n_params for c in corrections] + [1])
@@ -404,6 +455,7 @@ class _Problem:
         self.col_scale = None  # (C, pmax): parameter units per pixel of image motion
         self.prior_w = None  # (C, pmax): 1 / sigma^2 in scaled units
         self.lambda0 = 1e-4
+        self.lam_last = None
 
     # -- evaluation --
     def params_list(self, z):
@@ -486,15 +538,20 @@ class _Problem:
         """Index arrays for the observations ``obs``, fixed during one Levenberg-Marquardt run."""
         return _Layout(self.cam_idx[obs], self.pt_idx[obs], self.n_cams, self.m)
 
-    def _step(self, lay, r, jc, jx, w, z, points, active_pts, lam):
+    def _step(self, lay, r, jc, jx, w, z, points, active_pts, lam, alpha):
         m, C, P = self.m, self.n_cams, self.pmax
         ci, pi = lay.ci, lay.pi
         sw = np.sqrt(w)
         act = self.active_params  # (C, P)
-        # scaled camera Jacobian, zero on inactive parameters; whitened by sqrt(weight)
-        A = jc * (self.col_scale * act)[ci][:, None, :] * sw[:, None, None]  # (n, 2, P)
-        B = jx * sw[:, None, None]  # (n, 2, 3)
-        rw = r * sw[:, None]
+        # rows whitened by M = sqrt(w) (I - alpha u u^T), u = r / |r|; residuals by sqrt(w) / (1 - alpha)
+        # so that M^T M = w I + 2 rho'' r r^T and the gradient J^T M^T r~ = w J^T r is kept
+        nr = np.linalg.norm(r, axis=1)
+        u = r / np.where(nr > 0, nr, 1.0)[:, None]
+        M = sw[:, None, None] * (np.eye(2)[None] - alpha[:, None, None] * u[:, :, None] * u[:, None, :])
+        # scaled camera Jacobian, zero on inactive parameters
+        A = M @ (jc * (self.col_scale * act)[ci][:, None, :])  # (n, 2, P)
+        B = M @ jx  # (n, 2, 3)
+        rw = r * (sw / (1.0 - alpha))[:, None]
         U = np.zeros((C, P, P))
         gc = np.zeros((C, P))
         for j, sel in lay.cam_groups:
@@ -562,23 +619,37 @@ class _Problem:
         step_px = float(np.sqrt(np.mean(np.sum(jd * jd, axis=1)))) if jd.size else 0.0
         return dcm, dx, pred, step_px
 
-    def run_lm(self, z, points, obs, s, stage, max_iter, tol=1e-6, step_tol_px=1e-3):
+    def run_lm(self, z, points, obs, s, stage, max_iter, tol=1e-6, step_tol_px=1e-3, loss=None):
         """Levenberg-Marquardt on the observations ``obs`` at robust scale ``s``.
 
+        ``loss`` (a :data:`LOSSES` name) replaces the problem's loss for this run.
         Returns ``(z, points, converged, reason)``.
         """
+        self.rho, self.drho, self.d2rho = LOSSES[loss or self.loss_name]
         active_pts = np.bincount(self.pt_idx[obs], minlength=self.m) >= 2
         lay = self.layout(obs)
-        lam = self.lambda0
+        # a later stage starts near the solution: continue with the damping the last one ended on
+        lam = self.lambda0 if self.lam_last is None else max(self.lam_last, 1e3 * _LAMBDA_POLISH)
         nu = 2.0
+        polished = False
         r, jc, jx = self.linearize(z, points, obs)
         cost = self.cost(r, z, points, active_pts, s)
         if not math.isfinite(cost):
             return z, points, False, "non-finite residuals at the start"
         self._record(stage, r, cost, lam)
         for _ in range(max_iter):
-            w = self.drho(np.sum(r * r, axis=1) / (s * s)) / self.sigma0**2
-            res = self._step(lay, r, jc, jx, w, z, points, active_pts, lam)
+            zz = np.sum(r * r, axis=1) / (s * s)
+            w = self.drho(zz) / self.sigma0**2
+            # Triggs correction: the exact Hessian of rho(|r|^2) adds 2 rho'' r r^T along the
+            # residual; folded into the rows where it keeps them real (Triggs et al. 2000, sec. 4.3)
+            kappa = -2.0 * zz * self.d2rho(zz) / self.drho(zz)
+            dd = 1.0 - kappa
+            alpha = np.where(dd > _TRIGGS_MIN_D, 1.0 - np.sqrt(np.maximum(dd, _TRIGGS_MIN_D)), 0.0)
+            if s > self.sigma0:
+                # far from the solution (the wide-scale warm start) the plain reweighted model,
+                # a majoriser of the robust cost, is the safer one
+                alpha = np.zeros_like(alpha)
+            res = self._step(lay, r, jc, jx, w, z, points, active_pts, lam, alpha)
             if res is None:
                 lam *= nu
                 nu *= 2.0
@@ -604,15 +675,18 @@ class _Problem:
                 r, jc, jx = self.linearize(z, points, obs)
                 self._record(stage, r, cost, lam, step_px)
                 if decrease <= tol * max(cost, 1e-300) or step_px < step_tol_px:
-                    if lam > _LAMBDA_POLISH:
+                    if lam > _LAMBDA_POLISH and not polished:
+                        polished = True
                         # the damping may be what keeps the step small in directions held only
                         # by the priors (gauge): try undamped before calling it converged
                         lam = _LAMBDA_POLISH
                         continue
+                    self.lam_last = lam
                     return z, points, True, "converged"
             else:
                 self._record(stage, r, cost, lam)
                 if pred <= 1e-12 * max(cost, 1e-300) and lam <= 1e3 * _LAMBDA_POLISH:
+                    self.lam_last = lam
                     return z, points, True, "converged (no further decrease)"
                 lam *= nu
                 nu *= 2.0
@@ -636,7 +710,7 @@ def _as_corrections(cameras, corrections, options):
 
 
 def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_scale_px: float = 1.0,
-                  loss: str = "cauchy", corrections=None, prior_sigma_px: float = 100.0,
+                  loss: str = "cauchy", final_loss: str | None = "linear", corrections=None, prior_sigma_px: float = 20.0,
                   pointing_sigma_rad=None, position_sigma_m=None, adjust_focal: bool = False,
                   adjust_drift: bool = False, rpc_affine: bool = False, gcps: GroundControl | None = None,
                   heights: HeightPrior | None = None, outlier_threshold_px=None, outlier_sigmas: float = 4.0,
@@ -660,12 +734,21 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
     loss_scale_px : float
         Pixel noise scale ``sigma_0`` of the robust loss (residuals well below it count fully).
     loss : {"cauchy", "huber", "soft_l1", "linear"}
+        Robust loss of the first, wide-scale stages.
+    final_loss : str or None
+        Loss of the outlier rounds, which see only the observations within the outlier
+        threshold: ``"linear"`` (least squares, the efficient estimator for the Gaussian noise
+        that is left, and quadratically convergent) by default; ``None`` keeps ``loss``.
     corrections : sequence of Correction or None, optional
         Per-camera correction models; ``None`` entries get :func:`default_correction` with
         ``adjust_focal``, ``adjust_drift``, ``rpc_affine``, ``pointing_sigma_rad`` and
         ``position_sigma_m``.
     prior_sigma_px : float
-        Default prior on each correction parameter, in pixels of image motion.
+        Default prior on each correction parameter, in pixels of image motion (the RMS over
+        the camera's observations of the motion one parameter unit causes). 20 px admits the
+        tens of pixels of lunar pointing error while keeping the weak directions of a narrow
+        field of view (pointing against position, yaw, a block's drift in plan) from wandering
+        with the noise; give ``pointing_sigma_rad`` / ``position_sigma_m`` where they are known.
     gcps : GroundControl, optional
     heights : HeightPrior, optional
         Absolute anchoring of some points.
@@ -705,6 +788,8 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
         m = pts_in.shape[0]
     if loss not in LOSSES:
         raise CameraError(f"unknown loss {loss!r}; use one of {sorted(LOSSES)}")
+    if final_loss is not None and final_loss not in LOSSES:
+        raise CameraError(f"unknown final_loss {final_loss!r}; use one of {sorted(LOSSES)} or None")
     sigma0 = float(loss_scale_px)
     if not (math.isfinite(sigma0) and sigma0 > 0):
         raise CameraError(f"loss_scale_px must be a positive number of pixels, got {loss_scale_px!r}")
@@ -720,7 +805,6 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
     options = dict(focal=adjust_focal, drift=adjust_drift, affine=rpc_affine,
                    pointing_sigma_rad=pointing_sigma_rad, position_sigma_m=position_sigma_m)
     corr = _as_corrections(cameras, corrections, options)
-    anchors = _Anchors(m, gcps, heights, cameras[0].body)
 
     # initial points
     if points is None:
@@ -739,6 +823,7 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
                 tri = triangulate(cameras, ci[need], remap[pi[need]], px[need])
                 pts0[sub] = tri
     pts0[~np.all(np.isfinite(pts0), axis=1)] = np.nan
+    anchors = _Anchors(m, gcps, heights, cameras[0].body, pts0)
 
     n_obs_cam = np.bincount(ci, minlength=n_cams)
     status = ["adjusted"] * n_cams
@@ -800,12 +885,16 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
         s = max(sigma0, 3.0 * _robust_sigma(res0[inl]))
         while True:
             # the wide-scale stages only warm-start the outlier rounds: a looser tolerance
+            # (steps below 2 % of the scale), and the final rounds re-converge anyway
+            wide = s > sigma0
             z, points_cur, converged, message = prob.run_lm(
-                z, points_cur, obs, s, f"robust s={s:.3g}px", max_iterations, tol if s <= sigma0 else max(tol, 1e-4))
+                z, points_cur, obs, s, f"robust s={s:.3g}px", max_iterations, max(tol, 1e-4) if wide else tol,
+                step_tol_px=0.02 * s if wide else 1e-3 * sigma0)
             if s <= sigma0:
                 break
             s_next = 3.0 * _robust_sigma(prob.residuals(z, points_cur, obs))
-            if s_next <= 2.0 * sigma0:
+            # stop shrinking once the spread is the noise (or nearly sigma0): the rounds take over
+            if s_next <= 2.0 * sigma0 or s_next >= 0.5 * s:
                 break
             s = max(sigma0, min(s / 3.0, s_next))
         # outlier rounds: threshold, drop, re-adjust at sigma0, until the inlier set settles
@@ -840,7 +929,8 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
                 break
             obs = all_obs[inl]
             z, points_cur, converged, message = prob.run_lm(z, points_cur, obs, sigma0, f"outliers {rounds}",
-                                                            max_iterations, tol)
+                                                            max_iterations, tol, step_tol_px=1e-3 * sigma0,
+                                                            loss=final_loss)
             s_prev = sigma0
 
     params = prob.params_list(z) if prob.col_scale is not None else [c.zeros() for c in corr]

@@ -76,11 +76,13 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     g.add_argument("--loss", choices=("cauchy", "huber", "soft_l1", "linear"), default="cauchy",
                    help="robust loss (default cauchy)")
     g.add_argument("--loss-scale-px", type=float, default=1.0, help="pixel noise scale of the loss (default 1)")
-    g.add_argument("--prior-sigma-px", type=float, default=100.0,
-                   help="default prior on every correction parameter, pixels of image motion (default 100)")
+    g.add_argument("--prior-sigma-px", type=float, default=20.0,
+                   help="default prior on every correction parameter, pixels of image motion (default 20)")
     g.add_argument("--pointing-sigma-urad", type=float, default=None,
                    help="prior on attitude / rotation corrections, microradians")
-    g.add_argument("--position-sigma-m", type=float, default=None, help="prior on position corrections, metres")
+    g.add_argument("--position-sigma-m", type=float, default=None,
+                   help="prior on position corrections, metres (default 10 ground sample distances: orbit "
+                        "positions are known better than pointing, and a free block would otherwise drift)")
     g.add_argument("--drift", action="store_true", help="pushbroom: also adjust linear drifts of position and attitude")
     g.add_argument("--focal", action="store_true", help="pinhole: also adjust the focal length")
     g.add_argument("--affine", action="store_true", help="RPC: full image-space affine instead of a translation")
@@ -121,7 +123,12 @@ def _save_path(original: Path, camera, suffix: str) -> Path:
 
 
 def _height_anchors(dataset, points, body, radius_m):
-    """Heights of tie points from the dataset's LOLA shots within ``radius_m`` (a local plane)."""
+    """Heights of tie points from the dataset's LOLA shots within ``radius_m``.
+
+    Where four or more shots are near, their least-squares plane gives the height and the slope
+    at the tie point (so the anchor also holds the block in plan on sloping ground) and its
+    misfit adds to the LOLA uncertainty; otherwise their mean height, with no slope.
+    """
     from scipy.spatial import cKDTree
 
     from cameras.bundle import HeightPrior
@@ -146,26 +153,31 @@ def _height_anchors(dataset, points, body, radius_m):
     valid = np.all(np.isfinite(points), axis=1)
     p_enu = np.full((points.shape[0], 3), np.nan)
     p_enu[valid] = frame.to_local(points[valid])
-    idx, heights, sigmas = [], [], []
+    idx, heights, sigmas, slopes = [], [], [], []
     for i in np.nonzero(valid)[0]:
         near = tree.query_ball_point(p_enu[i, :2], radius_m)
         if not near:
             continue
         xy = enu[near, :2] - p_enu[i, :2]
         hv = h[near]
-        if len(near) >= 3 and np.linalg.matrix_rank(np.column_stack([np.ones(len(near)), xy])) == 3:
-            coef, *_ = np.linalg.lstsq(np.column_stack([np.ones(len(near)), xy]), hv, rcond=None)
-            pred = coef[0]
-            spread = float(np.sqrt(np.mean((hv - (coef[0] + xy @ coef[1:])) ** 2)))
+        design = np.column_stack([np.ones(len(near)), xy])
+        if len(near) >= 4 and np.linalg.matrix_rank(design) == 3:
+            # the local tangent plane of the shots: its height and slope at the tie point
+            coef, *_ = np.linalg.lstsq(design, hv, rcond=None)
+            pred, slope = coef[0], coef[1:]
+            spread = float(np.sqrt(np.sum((hv - design @ coef) ** 2) / (len(near) - 3)))
         else:
-            pred = float(np.mean(hv))
+            pred, slope = float(np.mean(hv)), np.zeros(2)
             spread = float(np.std(hv)) if len(near) > 1 else 0.0
         idx.append(i)
         heights.append(pred)
         sigmas.append(math.hypot(LOLA_SIGMA_M, spread))
+        slopes.append(slope)
     if not idx:
         return None, 0
-    return HeightPrior(np.array(idx), np.array(heights), np.array(sigmas)), len(idx)
+    idx = np.array(idx)
+    return HeightPrior(idx, np.array(heights), np.array(sigmas), slope=np.array(slopes),
+                       reference_xyz=points[idx]), len(idx)
 
 
 def _camera_truth_error(cam, true_cam, dataset, n: int = 21) -> float:
@@ -281,7 +293,8 @@ def run(args) -> int:
         cameras, tp.cam_idx, tp.pt_idx, tp.pix, pts0, fixed=fixed, loss=args.loss,
         loss_scale_px=args.loss_scale_px, prior_sigma_px=args.prior_sigma_px,
         pointing_sigma_rad=None if args.pointing_sigma_urad is None else 1e-6 * args.pointing_sigma_urad,
-        position_sigma_m=args.position_sigma_m, adjust_focal=args.focal, adjust_drift=args.drift,
+        position_sigma_m=args.position_sigma_m if args.position_sigma_m is not None else 10.0 * ds.gsd_m,
+        adjust_focal=args.focal, adjust_drift=args.drift,
         rpc_affine=args.affine, heights=heights)
 
     # write into a temporary folder, then rename: a failure leaves nothing half-written

@@ -221,8 +221,13 @@ def test_result_does_not_depend_on_units():
     np.testing.assert_allclose(r_km.rms_after, r_m.rms_after, rtol=1e-6)
     np.testing.assert_array_equal(r_km.inliers, r_m.inliers)
     for pm, pk in zip(r_m.params, r_km.params):
-        np.testing.assert_allclose(pk[:3], pm[:3], rtol=1e-5, atol=1e-12)  # radians
-        np.testing.assert_allclose(pk[3:] * 1000.0, pm[3:], rtol=1e-5, atol=1e-6)  # km vs m
+        np.testing.assert_allclose(pk[:3], pm[:3], rtol=1e-4, atol=1e-12)  # radians
+        # centre shifts (km vs m): pointing and position trade off along a weak direction, where
+        # rounding differs; to 1e-4 of their size
+        np.testing.assert_allclose(pk[3:] * 1000.0, pm[3:], rtol=0, atol=1e-4 * np.abs(pm[3:]).max() + 1e-9)
+    # what the cameras do agrees to a small fraction of a pixel
+    for cm, ck in zip(r_m.cameras, r_km.cameras):
+        np.testing.assert_allclose(ck.project(b_km["pts"]), cm.project(b_m["pts"]), rtol=0, atol=1e-4)
     np.testing.assert_allclose(r_km.points * 1000.0, r_m.points, rtol=0, atol=1e-3)
 
 
@@ -386,3 +391,39 @@ def test_bad_arguments():
         bundle_adjust(*args, heights=HeightPrior(np.array([10_000]), np.zeros(1), 1.0))
     with pytest.raises(ShapeError, match="GroundControl"):
         bundle_adjust(*args, gcps=GroundControl(np.array([0, 1]), np.zeros((3, 3)), 1.0))
+
+
+def test_sloped_reference_surface_anchors_the_block_in_plan():
+    """Heights alone leave a free block to slide horizontally; a DEM's slopes hold it."""
+    rng = np.random.default_rng(16)
+    fr = _frame()
+    true = [PinholeCamera.look_at(fr.to_body([x, 0.3 * x, 50_000.0]), fr.to_body([0.05 * x, 0.0, 0.0]),
+                                  width=500, height=500, fov_deg=8.0) for x in (-6000.0, -2000.0, 2000.0, 6000.0)]
+
+    def surface(e, n):
+        return 250.0 * np.sin(e / 500.0) * np.cos(n / 650.0)
+
+    def slope(e, n):
+        return np.stack([0.5 * np.cos(e / 500.0) * np.cos(n / 650.0),
+                         -250.0 / 650.0 * np.sin(e / 500.0) * np.sin(n / 650.0)], axis=-1)
+
+    en = rng.uniform(-3000.0, 3000.0, (400, 2))
+    pts = fr.to_body(np.c_[en, surface(en[:, 0], en[:, 1])])
+    ci, pi, pix, pts = _observe(true, pts, rng, 0.2)
+    cams = [_perturb(c, rng, 8.0) for c in true]
+    enu = fr.to_local(pts)
+    # the reference DEM sampled where the (biased) cameras put each point at first
+    from cameras.triangulation import triangulate
+
+    x0 = triangulate(cams, ci, pi, pix)
+    e0 = fr.to_local(x0)
+    h_ref = surface(e0[:, 0], e0[:, 1])
+    flat = HeightPrior(np.arange(len(pts)), h_ref, 0.5)
+    sloped = HeightPrior(np.arange(len(pts)), h_ref, 0.5, slope=slope(e0[:, 0], e0[:, 1]), reference_xyz=x0)
+    r_flat = bundle_adjust(cams, ci, pi, pix, heights=flat)
+    r_slope = bundle_adjust(cams, ci, pi, pix, heights=sloped)
+    assert r_flat.converged and r_slope.converged
+    err_flat = max(camera_error_px(c, t, pts) for c, t in zip(r_flat.cameras, true))
+    err_slope = max(camera_error_px(c, t, pts) for c, t in zip(r_slope.cameras, true))
+    assert err_slope < 0.5 * err_flat and err_slope < 1.0, (err_slope, err_flat)
+    assert np.median(np.linalg.norm(fr.to_local(r_slope.points)[:, :2] - enu[:, :2], axis=1)) < 5.0

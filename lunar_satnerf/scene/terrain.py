@@ -35,8 +35,8 @@ def up_from_height(e, n, h, radius: float):
 
     Exactly ``sqrt((R + h)^2 - e^2 - n^2) - R``, evaluated without cancellation (float64).
 
-    >>> round(float(up_from_height(1000.0, 0.0, 0.0, 1737400.0)), 9)
-    -0.287786
+    >>> round(float(up_from_height(1000.0, 0.0, 0.0, 1737400.0)), 9)   # ~ -e^2 / 2R
+    -0.287786371
     """
     e = np.asarray(e, dtype=np.float64)
     n = np.asarray(n, dtype=np.float64)

@@ -326,6 +326,8 @@ class SurfaceField(FieldModel):
                 hev=None) -> Composite:
         o, d = rays.origins, rays.dirs
         hev = self.height.evaluator() if hev is None else hev
+        if self.training:
+            self._step_eval = hev  # reused by auxiliary_losses of the same step
         raster = hev.raster()
         aev = self.albedo_net.evaluator()
         s = self.sharpness()
@@ -439,7 +441,7 @@ class SurfaceField(FieldModel):
     def auxiliary_losses(self, ctx: LossContext) -> dict:
         """Anchor losses (``anchor_lola``, ``anchor_tiepoints``) and the curvature prior."""
         out = {}
-        hev = self.height.evaluator()
+        hev = self.__dict__.pop("_step_eval", None) or self.height.evaluator()
         weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight}
         for a in self.anchors:
             w = weights.get(a.kind, 0.0)
@@ -545,7 +547,7 @@ class SurfaceField(FieldModel):
             current = getattr(self, attr).pyramid.resolutions
             if shapes != list(current):
                 if attr == "height":
-                    self.height = HeightField(self.bounds, shapes, h0=float(self.height.h0))
+                    self.height = HeightField(self.bounds, shapes, h0=float(self.height.h0.detach()))
                 else:
                     self.albedo_net = FeatureField(self.bounds, shapes, features=self.opts.albedo_features,
                                                    hidden=self.opts.albedo_hidden, seed=self.config.seed)

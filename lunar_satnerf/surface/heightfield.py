@@ -1,4 +1,4 @@
-"""The 2.5-D height field of the ``surface`` model: a multi-resolution cubic B-spline.
+r"""The 2.5-D height field of the ``surface`` model: a multi-resolution cubic B-spline.
 
 The terrain is the graph ``z = h(x, y)`` over the scene's local (east, north) plane, in the
 field's normalised frame. ``h`` is a sum of uniform cubic B-spline levels whose resolutions

@@ -1,0 +1,60 @@
+"""Map products of the ``surface`` model beyond what :mod:`lunar_satnerf.products` renders.
+
+The DEM, albedo and shadow-free layers come from :func:`lunar_satnerf.products.render_grid`
+(the DEM is the height field itself, through :meth:`SurfaceField.height_at`). This module adds
+the **uncertainty layer** of the height field: the standard deviation of ``h`` from a diagonal
+Laplace approximation of the training objective
+(:meth:`lunar_satnerf.models.surface.SurfaceField.height_uncertainty`), sampled on a map grid.
+It is large where no lit pixel and no anchor says anything about the height (a permanently
+shadowed floor between LOLA tracks), unlike the depth spread of the rendering weights, which
+for this model only reflects the S-density's width.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..errors import SatNerfError
+
+__all__ = ["uncertainty_layer"]
+
+
+def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int = 2, seed: int = 0) -> np.ndarray:
+    """Height standard deviation (m) of a trained ``surface`` field on ``grid``, ``(rows, cols)``.
+
+    Parameters
+    ----------
+    field_:
+        A :class:`~lunar_satnerf.train.TrainedField` of model ``surface`` that knows its dataset.
+    grid:
+        A :class:`dem.MapGrid` (default: the field's default grid).
+    max_rays:
+        Training rays used for the photometric information (a seeded random subset).
+    probes:
+        Random-sign probes averaged per ray batch.
+    seed:
+        Seed of the ray subset and the probes.
+    """
+    from ..render import RayBatch
+    from ..rays import dataset_rays
+    from .heightfield import HeightRaster
+
+    model = field_.model
+    if not hasattr(model, "height_uncertainty"):
+        raise SatNerfError(f"model {field_.config.model!r} has no height-field uncertainty; use model 'surface'")
+    ds = field_.dataset
+    norm = field_.normalization
+    train = list(field_.scene.train_images)
+    per_image = max(1, int(max_rays) // max(len(train), 1))
+    rays = dataset_rays(ds, norm, train, intensity_scale=field_.scene.intensity_scale,
+                        max_rays_per_image=per_image, seed=seed)
+    batch = RayBatch(rays.origins, rays.dirs, rays.near, rays.far, rays.sun[rays.image], rays.image)
+    gen = torch.Generator().manual_seed(int(seed))
+    sig = model.height_uncertainty(batch, rays.target, probes=probes, generator=gen)
+    raster = HeightRaster(torch.as_tensor(sig), model.bounds)
+    grid = field_.default_grid() if grid is None else grid
+    lon, lat = grid.lonlat()
+    p = norm.to_normalized(norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon)))
+    out = raster(torch.as_tensor(p[..., :2].reshape(-1, 2)))
+    return out.double().numpy().reshape(lon.shape)

@@ -1,0 +1,266 @@
+"""The surface model end to end on tiny synthetic scenes: training, anchoring, hard cases,
+products, saving and loading."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cameras import LocalFrame
+from dem.altimetry import AltimetryShots, write_plain_csv
+from lunar_satnerf import load_field, train_field
+from lunar_satnerf.config import describe_fields, make_config
+from lunar_satnerf.dataset import load_dataset, write_manifest
+from lunar_satnerf.errors import ConfigError
+from tests.lunar_satnerf.synthetic import make_dataset, terrain
+
+#: small settings so that each training run takes a second or two on 2 cores
+FAST = dict(batch_rays=256, surface_samples=6, march_steps=16, horizon_steps=24, ambient_cells=8, log_every=10)
+EXTENT, RELIEF = 100.0, 12.0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """The test machine is shared: one intra-op thread keeps runs fast and steady."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def add_lola(root, n: int = 60, seed: int = 0, where=None):
+    """Write LOLA-like shots of the synthetic terrain (exact heights) and list them in the manifest."""
+    m = json.loads((root / "scene.json").read_text())
+    rng = np.random.default_rng(seed)
+    if where is None:
+        e = rng.uniform(-45, 45, n)
+        nn = rng.uniform(-45, 45, n)
+    else:
+        e, nn = where
+    u = terrain(e, nn, EXTENT, RELIEF)
+    frame = LocalFrame(m["site"]["lon"], m["site"]["lat"], 0.0)
+    lon, lat, h = frame.local_to_lonlat(np.c_[e, nn, u])
+    (root / "altimetry").mkdir(exist_ok=True)
+    write_plain_csv(root / "altimetry" / "lola.csv", AltimetryShots(lon=lon, lat=lat, height_m=h))
+    m["altimetry"] = ["altimetry/lola.csv"]
+    write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
+    return root
+
+
+def dem_errors(field, root, mask=None):
+    """DEM (``extract_dem``) minus the synthetic truth on a 2 m grid, and the plane's errors."""
+    from dem import MapGrid
+
+    norm = field.normalization
+    dem = field.extract_dem(MapGrid.for_site(norm.lon, norm.lat, (*norm.east, *norm.north), 2.0))
+    lon, lat = dem.grid.lonlat()
+    ds = load_dataset(root)
+    enu = ds.frame.lonlat_to_local(lon, lat, np.nan_to_num(dem.heights))
+    truth_u = terrain(enu[..., 0], enu[..., 1], EXTENT, RELIEF)
+    truth_h = ds.frame.local_to_lonlat(np.stack([enu[..., 0], enu[..., 1], truth_u], -1))[2]
+    err = dem.heights - truth_h
+    a = np.c_[enu[..., 0].ravel(), enu[..., 1].ravel(), np.ones(err.size)]
+    coef, *_ = np.linalg.lstsq(a, truth_h.ravel(), rcond=None)
+    plane = (a @ coef).reshape(err.shape) - truth_h
+    if mask is not None:
+        sel = mask(enu[..., 0], enu[..., 1])
+        return err[sel], plane[sel]
+    return err, plane
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    return add_lola(make_dataset(tmp_path_factory.mktemp("surface") / "ds", size=32, views=3, test_views=1))
+
+
+@pytest.fixture(scope="module")
+def trained(scene):
+    return train_field(scene, model="surface", iters=160, progress=False, anchors=("lola",), **FAST)
+
+
+# ---- configuration and registry -------------------------------------------------------------
+
+
+def test_registered_with_documented_options():
+    cfg = make_config("surface", "draft")
+    assert type(cfg.options).__name__ == "SurfaceOptions"
+    fields = describe_fields("surface")
+    assert "ambient_mode" in fields and fields["ambient_mode"]["choices"] == ["auto", "bounce", "off"]
+    assert all(v["doc"] for v in fields.values())
+
+
+
+def test_bad_option_is_refused_when_built(scene):
+    with pytest.raises(ConfigError, match="surface_samples"):
+        train_field(scene, model="surface", iters=1, progress=False, surface_samples=0)
+
+
+def test_unknown_anchor_is_refused(scene):
+    with pytest.raises(ConfigError, match="unknown anchor 'gps'"):
+        train_field(scene, model="surface", iters=1, progress=False, anchors=("gps",), **FAST)
+
+
+# ---- training -------------------------------------------------------------------------------
+
+
+def test_trains_beats_the_plane_and_is_anchored(trained, scene):
+    losses = [h["loss"] for h in trained.history]
+    assert losses[-1] < 0.5 * losses[0]
+    err, plane = dem_errors(trained, scene)
+    assert np.isfinite(err).all()
+    mae, plane_mae = float(np.mean(np.abs(err))), float(np.mean(np.abs(plane)))
+    assert mae < 0.6 * plane_mae, (mae, plane_mae)
+    assert abs(float(np.median(err))) < 0.5  # the datum comes from LOLA: no post-hoc shift
+    rep = trained.model.anchor_report["lola"]
+    assert rep["used"] and rep["kept"] == 60 and abs(rep["residual_now"]["median_m"]) < 0.3
+    assert "anchor_lola" in trained.history[-1] and "curvature" in trained.history[-1]
+
+
+def test_anchors_off_and_anchor_without_data(tmp_path):
+    root = make_dataset(tmp_path / "noalt", size=24, views=2)
+    f = train_field(root, model="surface", iters=3, progress=False, anchors=(), **FAST)
+    assert f.model.anchor_report == {} and f.model.anchors == []
+    g = train_field(root, model="surface", iters=3, progress=False, anchors=("lola", "tiepoints"), **FAST)
+    rep = g.model.anchor_report
+    assert rep["lola"] == {"used": False, "reason": "the dataset lists no altimetry files"}
+    assert "used" in rep["tiepoints"]  # matched or not, the tie-point anchor is reported
+    if not rep["tiepoints"]["used"]:
+        assert rep["tiepoints"]["reason"]
+
+
+def test_low_sun_most_of_the_scene_in_shadow(tmp_path):
+    """Hard case: a 0.5 deg sun; training stays finite and the renders are mostly shadowed."""
+    root = add_lola(make_dataset(tmp_path / "low", size=32, views=3, sun_elevation=0.5))
+    f = train_field(root, model="surface", iters=40, progress=False, anchors=("lola",), **FAST)
+    assert all(math.isfinite(h["loss"]) for h in f.history) and f.skipped_steps == 0
+    out = f.render_image(0, step=2.0)
+    vis = out["visibility"][np.isfinite(out["visibility"])]
+    assert vis.size and float(np.mean(vis < 0.5)) > 0.5
+    assert np.isfinite(f.extract_dem().heights).all()
+
+
+def test_floor_without_direct_light_falls_back_to_the_anchors(tmp_path):
+    """Hard case: a crater floor that no view's sun reaches (3 deg suns from three azimuths);
+    only the anchors inform it: it must stay finite and follow the LOLA shots there."""
+    s = EXTENT / 100.0
+    ce, cn = -18.0 * s, 12.0 * s
+    ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    pts = (np.r_[ce + 6 * s * np.cos(ang), ce, np.random.default_rng(1).uniform(-45, 45, 40)],
+           np.r_[cn + 6 * s * np.sin(ang), cn, np.random.default_rng(2).uniform(-45, 45, 40)])
+    root = add_lola(make_dataset(tmp_path / "psr", size=32, views=3, sun_elevation=3.0,
+                                 sun_azimuth=[0.0, 120.0, 240.0]), where=pts)
+    f = train_field(root, model="surface", iters=120, progress=False, anchors=("lola",), **FAST)
+    assert all(math.isfinite(h["loss"]) for h in f.history)
+    floor = lambda e, n: np.hypot(e - ce, n - cn) < 7 * s  # noqa: E731
+    err, _ = dem_errors(f, root, floor)
+    assert err.size > 5 and np.isfinite(err).all()
+    assert float(np.max(np.abs(err))) < 2.0, err
+
+
+def test_all_black_images_give_the_anchored_surface(tmp_path):
+    """Hard case: every image black (a permanently shadowed scene): the albedo goes dark, the
+    losses stay finite and the DEM is the anchors' surface."""
+    root = add_lola(make_dataset(tmp_path / "black", size=24, views=2, black=(0, 1)), n=80)
+    f = train_field(root, model="surface", iters=60, progress=False, anchors=("lola",), **FAST)
+    assert all(math.isfinite(h["loss"]) for h in f.history)
+    err, plane = dem_errors(f, root)
+    assert np.isfinite(err).all()
+    assert abs(float(np.median(err))) < 1.0
+    assert float(np.percentile(np.abs(err), 90)) < float(np.percentile(np.abs(plane), 90)) + 1.0
+
+
+def test_oblique_view_at_60_degrees(tmp_path):
+    """Hard case: views 60 deg off nadir (rays cross the band obliquely) still train and anchor."""
+    root = add_lola(make_dataset(tmp_path / "oblique", size=32, views=3, off_nadir=60.0))
+    f = train_field(root, model="surface", iters=80, progress=False, anchors=("lola",), **FAST)
+    losses = [h["loss"] for h in f.history]
+    assert all(math.isfinite(v) for v in losses) and losses[-1] < losses[0]
+    err, plane = dem_errors(f, root)
+    assert np.isfinite(err).all() and np.mean(np.abs(err)) < np.mean(np.abs(plane))
+
+
+def test_single_view_plus_lola(tmp_path):
+    """Hard case: one view and LOLA: shape from shading alone gives a finite, anchored DEM."""
+    root = add_lola(make_dataset(tmp_path / "one", size=32, views=1))
+    f = train_field(root, model="surface", iters=100, progress=False, anchors=("lola",), **FAST)
+    err, plane = dem_errors(f, root)
+    assert np.isfinite(err).all()
+    assert abs(float(np.median(err))) < 0.5
+    assert np.mean(np.abs(err)) < np.mean(np.abs(plane))
+
+
+# ---- losses ---------------------------------------------------------------------------------
+
+
+def test_saturated_pixels_only_count_when_rendered_darker(trained):
+    m = trained.model
+    sat = m.saturation.clone()
+    try:
+        m.saturation.fill_(0.5)
+        res = type("R", (), {})()
+        res.channels = {"radiance": torch.tensor([0.7, 0.3, 0.2, 0.6])}
+        res.samples = {"image": torch.tensor([0, 0, 1, 1])}
+        loss, terms = m.photometric_loss(res, torch.tensor([0.5, 0.5, 0.1, 0.4]))
+        # saturated targets (0.5): 0.7 is fine (brighter), 0.3 counts; unsaturated count both ways
+        torch.testing.assert_close(loss, torch.tensor((0.0 + 0.04 + 0.01 + 0.04) / 4))
+    finally:
+        m.saturation.copy_(sat)
+
+
+# ---- products -------------------------------------------------------------------------------
+
+
+def test_dem_is_the_height_field(trained):
+    """``extract_dem`` gives h itself: the vertical at each cell meets z = h(x, y)."""
+    dem = trained.extract_dem()
+    lon, lat = dem.grid.lonlat()
+    norm = trained.normalization
+    enu = norm.frame.lonlat_to_local(lon, lat, dem.heights)
+    p = norm.to_normalized(enu)
+    with torch.no_grad():
+        z = trained.model.height_at(torch.as_tensor(p[..., :2].reshape(-1, 2), dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(z.reshape(enu.shape[:2]) * norm.scale + norm.centre[2], enu[..., 2], atol=2e-3)
+
+
+def test_shadow_free_and_relit_renders(trained, tmp_path):
+    f = trained
+    lit = f.render_image(0)
+    free = f.render_image(0, shadow_free=True)
+    shadowed = lit["visibility"] < 0.5
+    np.testing.assert_allclose(free["visibility"][np.isfinite(free["visibility"])], 1.0, atol=1e-5)
+    if shadowed.any():
+        assert np.nanmean(free["radiance"][shadowed]) > np.nanmean(lit["radiance"][shadowed])
+    # relighting: the test view's own sun (never trained on) against its image
+    ds = f.dataset
+    test = ds.split_indices("test")[0]
+    out = f.render_image(test)
+    img = ds.load_image(test)
+    ok = np.isfinite(out["radiance"])
+    mse = np.mean((out["radiance"][ok] - img[ok]) ** 2)
+    psnr = 10 * np.log10(f.scene.intensity_scale ** 2 / mse)
+    assert psnr > 20.0, psnr
+    other = f.render_image(0, sun_direction=ds.frame.direction(300.0, 20.0))
+    assert np.isfinite(other["radiance"][ok]).all() and not np.allclose(other["radiance"][ok], lit["radiance"][ok])
+
+
+def test_uncertainty_layer(trained):
+    from lunar_satnerf.surface.products import uncertainty_layer
+
+    unc = uncertainty_layer(trained, max_rays=2048)
+    assert unc.shape == trained.default_grid().shape
+    assert np.isfinite(unc).all() and (unc > 0).all()
+    assert np.median(unc) < trained.scene.slab_thickness * trained.normalization.scale
+
+
+def test_save_and_load_round_trip(trained, tmp_path):
+    path = trained.save(tmp_path / "f.pt")
+    back = load_field(path)
+    xy = torch.rand(50, 2) * 1.6 - 0.8
+    with torch.no_grad():
+        torch.testing.assert_close(back.model.height_at(xy), trained.model.height_at(xy))
+        torch.testing.assert_close(back.model.albedo_at(xy), trained.model.albedo_at(xy))
+    assert back.model.height.resolutions == trained.model.height.resolutions

@@ -19,6 +19,9 @@ SUBCOMMANDS = {
     "compare": "compare",
     "fit-rpc": "fit_rpc",
     "bundle-adjust": "bundle_adjust",
+    "build": "build",
+    "render": "render",
+    "demo": "demo",
 }
 
 EPILOG = """examples:
@@ -52,8 +55,8 @@ def main(argv=None) -> int:
     except user_error_types() as exc:
         print(f"lunar-dem {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"lunar-dem {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"lunar-dem {args.command}: {exc or 'interrupted'}", file=sys.stderr)
         return 130
     except Exception as exc:  # internal error: one line, the traceback with -v
         logging.getLogger("lunar-dem").debug("internal error", exc_info=True)

@@ -193,6 +193,38 @@ class AltimetryShots:
                 kw[f.name] = None if v is None else v[index]
         return AltimetryShots(**kw)
 
+    @classmethod
+    def concatenate(cls, parts) -> "AltimetryShots":
+        """One set of shots from several (e.g. one per CSV file) on the same body.
+
+        A field is kept only where every part has it; track ids are offset per part so tracks of
+        different files stay distinct; ``extra`` columns are kept where every part has them.
+        """
+        parts = list(parts)
+        if not parts:
+            raise DEMError("no altimetry to concatenate")
+        body = parts[0].body
+        if any(p.body != body for p in parts):
+            raise DEMError("altimetry parts are on different bodies; convert them to one body first")
+        kw = {"body": body}
+        for f in fields(cls):
+            if f.name in ("body", "extra"):
+                continue
+            vals = [getattr(p, f.name) for p in parts]
+            if any(v is None for v in vals):
+                kw[f.name] = None if f.name not in ("lon", "lat", "height_m") else np.concatenate(vals)
+                continue
+            if f.name == "track":
+                offset, shifted = 0, []
+                for v in vals:
+                    shifted.append(v + offset)
+                    offset += int(v.max()) + 1 if v.size else 0
+                vals = shifted
+            kw[f.name] = np.concatenate(vals)
+        common = set.intersection(*(set(p.extra) for p in parts))
+        kw["extra"] = {k: np.concatenate([p.extra[k] for p in parts]) for k in sorted(common)}
+        return cls(**kw)
+
     def usable(self) -> np.ndarray:
         """Bool ``(n,)``: finite position and height, and flag bit 0 clear (ground returns)."""
         ok = np.isfinite(self.lon) & np.isfinite(self.lat) & np.isfinite(self.height_m)

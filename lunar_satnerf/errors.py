@@ -17,3 +17,15 @@ class SceneSpecError(SatNerfError):
 
 class ConfigError(SatNerfError):
     """A model / training configuration value is invalid."""
+
+
+class OutputError(SatNerfError):
+    """Outputs cannot be written (an existing directory, no permission, a full disk)."""
+
+
+class BuildInterrupted(KeyboardInterrupt):
+    """A build stopped by the user (Ctrl-C) after its checkpoint was saved; outputs were not written."""
+
+    def __init__(self, checkpoint):
+        super().__init__(f"interrupted; the training checkpoint is kept at {checkpoint}: rerun with --resume to continue")
+        self.checkpoint = checkpoint

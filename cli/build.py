@@ -1,0 +1,83 @@
+"""lunar-dem build: train the field on a dataset and write its DEM products."""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import add_common, emit, progress_enabled
+
+EXAMPLES = """examples:
+  lunar-dem build data/large --out data/large_build
+  lunar-dem build data/polar --out polar_build --quality fine --max-seconds 600
+  lunar-dem build data/large --out data/large_build --resume          # after Ctrl-C
+  lunar-dem build data/large --out nerf_build --model snerf --bundle-adjust --json
+
+writes OUT/dem.tif, albedo.tif, shadowfree.tif, uncertainty.tif, hillshade.tif (and error.tif
+for simulated data), quicklook.png and report.json (timings per stage, training curve and,
+where truth or altimetry exist, the comparison statistics of `lunar-dem compare --json`).
+"""
+
+
+#: kept here so that parsing does not import torch; tests check them against the library
+MODEL_NAMES = ("surface", "nerf", "rff", "gaussnerf", "snerf", "satnerf")
+QUALITIES = ("draft", "standard", "fine")
+DEFAULT_MODEL = "surface"
+
+
+def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help="train the field on a dataset and write DEM products",
+                              description=__doc__, epilog=EXAMPLES,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("dataset", help="dataset directory (with scene.json)")
+    p.add_argument("--out", required=True, help="output directory (refused if it exists, unless --overwrite)")
+    p.add_argument("--model", default=DEFAULT_MODEL, choices=MODEL_NAMES,
+                   help=f"field model (default {DEFAULT_MODEL})")
+    p.add_argument("--quality", default="standard", choices=QUALITIES,
+                   help="time/accuracy trade-off (default standard)")
+    p.add_argument("--max-seconds", type=float, default=None, help="wall-clock budget of training, seconds")
+    p.add_argument("--iters", type=int, default=None, help="training iterations (default: the quality preset's)")
+    p.add_argument("--bundle-adjust", action="store_true", help="refine the cameras from tie points first")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/field.pt")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--anchors", default=None,
+                   help="surface model anchors, comma-separated from tiepoints,lola ('' for none; default both)")
+    p.add_argument("--tr", type=float, default=None, metavar="METRES", help="DEM posting (default 3 x GSD)")
+    p.add_argument("--t-srs", default=None, metavar="CRS", help="products' CRS, e.g. IAU_2015:30135")
+    add_common(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from lunar_satnerf.pipeline import build
+
+    anchors = None if args.anchors is None else tuple(a for a in args.anchors.split(",") if a.strip())
+    report = build(args.dataset, args.out, model=args.model, quality=args.quality, max_seconds=args.max_seconds,
+                   iters=args.iters, bundle_adjust=args.bundle_adjust, resume=args.resume,
+                   overwrite=args.overwrite, seed=args.seed, anchors=anchors, posting_m=args.tr,
+                   t_srs=args.t_srs, progress=progress_enabled(args))
+    emit(args, report, summary(report))
+    return 0
+
+
+def summary(report: dict) -> str:
+    """A short human-readable table of a build report."""
+    lines = [f"built {', '.join(report['products'].values())}"]
+    t = report.get("truth")
+    if t and not t.get("n"):
+        lines.append(f"DEM vs truth:  no valid cell ({t.get('error')})")
+    elif t:
+        lines.append(f"DEM vs truth:  MAE {t['mae']:.3f} m ({t['mae_gsd']:.2f} GSD)  RMSE {t['rmse']:.3f} m  "
+                     f"NMAD {t['nmad']:.3f} m  bias {t['mean']:+.3f} m   (best-fit plane MAE {t['plane']['mae']:.3f} m)")
+    a = report.get("altimetry")
+    if a and not a.get("n"):
+        lines.append(f"DEM vs LOLA:   no shot on valid cells ({a.get('error')})")
+    elif a:
+        lines.append(f"DEM vs LOLA:   n {a['n']}  bias {a['mean']:+.3f} m  RMSE {a['rmse']:.3f} m  "
+                     f"(after vertical shift: RMSE {a['aligned']['rmse']:.3f} m)")
+    nv = report.get("novel_view")
+    if nv and nv.get("psnr") is not None:
+        lines.append(f"novel views:   PSNR {nv['psnr']:.2f} dB  SSIM {nv['ssim']:.3f}")
+    lines.append("seconds:       " + "  ".join(f"{k} {v:.1f}" for k, v in report["timings"].items()))
+    return "\n".join(lines)

@@ -1,0 +1,80 @@
+"""lunar-dem demo: the embedded default, end to end (simulate, build, compare)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from .common import add_common, emit, prepare_out_dir, progress_enabled
+
+#: the embedded default: the `large` crater field at a size that fits the demo's time goal
+#: (under 5 minutes on a 2-core machine); see docs/benchmarks/accuracy-vs-time.md
+DEMO_SCENE = {"preset": "large", "views": 6, "size": 160, "seed": 0}
+DEMO_BUILD = {"model": "surface", "quality": "standard", "max_seconds": 150.0}
+
+EXAMPLES = """examples:
+  lunar-dem demo --out demo_out
+  lunar-dem demo --out demo_out --overwrite --max-seconds 300
+
+writes OUT/dataset/ (as `lunar-dem simulate` does) and OUT/build/ (as `lunar-dem build` does),
+then prints DEM MAE/RMSE/NMAD against the simulated truth, bias and RMSE against the simulated
+LOLA shots, novel-view PSNR and the seconds of each stage.
+"""
+
+
+def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help="simulate a lunar scene, build its DEM and compare it (the default demo)",
+                              description=__doc__, epilog=EXAMPLES,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    p.add_argument("--model", default=DEMO_BUILD["model"], help=f"field model (default {DEMO_BUILD['model']})")
+    p.add_argument("--quality", default=DEMO_BUILD["quality"], choices=("draft", "standard", "fine"),
+                   help=f"quality preset (default {DEMO_BUILD['quality']})")
+    p.add_argument("--max-seconds", type=float, default=DEMO_BUILD["max_seconds"],
+                   help=f"training budget in seconds (default {DEMO_BUILD['max_seconds']:g})")
+    add_common(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def summary_table(sim_seconds: float, report: dict, gsd_m: float) -> str:
+    """The demo's printed table."""
+    rows = [("stage seconds", "  ".join(f"{k} {v:.1f}" for k, v in {"simulate": sim_seconds,
+                                                                    **report["timings"]}.items()))]
+    t = report.get("truth") or {}
+    if t.get("n"):
+        rows += [("DEM vs truth MAE", f"{t['mae']:.3f} m  ({t['mae'] / gsd_m:.2f} GSD; GSD {gsd_m:.2f} m)"),
+                 ("DEM vs truth RMSE", f"{t['rmse']:.3f} m"),
+                 ("DEM vs truth NMAD", f"{t['nmad']:.3f} m"),
+                 ("best-fit plane MAE", f"{t['plane']['mae']:.3f} m")]
+    a = report.get("altimetry") or {}
+    if a.get("n"):
+        rows += [("DEM vs LOLA bias", f"{a['mean']:+.3f} m  (n = {a['n']})"),
+                 ("DEM vs LOLA RMSE", f"{a['rmse']:.3f} m")]
+    nv = report.get("novel_view") or {}
+    if nv.get("psnr") is not None:
+        rows.append(("novel-view PSNR", f"{nv['psnr']:.2f} dB"))
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def run(args) -> int:
+    from lunar_satnerf.dataset import load_dataset
+    from lunar_satnerf.pipeline import build
+    from lunar_satnerf.scene import simulate
+
+    out = prepare_out_dir(args.out, args.overwrite)
+    out.mkdir(parents=True)
+    t = time.perf_counter()
+    scene = dict(DEMO_SCENE)
+    dataset = simulate(scene.pop("preset"), out / "dataset", **scene)
+    sim_seconds = time.perf_counter() - t
+    report = build(dataset, out / "build", model=args.model, quality=args.quality, max_seconds=args.max_seconds,
+                   progress=progress_enabled(args))
+    gsd = load_dataset(dataset).gsd_m
+    table = summary_table(sim_seconds, report, gsd)
+    emit(args, {"dataset": str(Path(dataset)), "build": str(out / "build"), "simulate_seconds": sim_seconds,
+                "report": report}, table)
+    return 0

@@ -30,18 +30,29 @@ Each iteration solves the damped, iteratively reweighted normal equations
 where ``V`` is block diagonal (3 x 3 per point). Eliminating the points gives the reduced
 camera system ``(U - W V^{-1} W^T) \\delta c = -g_c + W V^{-1} g_x`` (Triggs et al. 2000,
 *Bundle adjustment - a modern synthesis*, section 6.1; Lourakis & Argyros 2009, *SBA*), of
-size ``cameras x parameters``, assembled with ``scipy.sparse`` as ``U - Y Y^T`` with
-``Y = W L^{-T}`` and ``V = L L^T``. Damping is Marquardt's (``D = diag``), updated by the gain
-ratio as in Madsen, Nielsen & Tingleff (2004), *Methods for non-linear least squares
-problems*, section 3.2. Camera parameters are scaled so one unit moves the image by about one
-pixel (root mean square over the camera's observations), which makes the iteration, the
-priors and the stopping tests independent of the units of the inputs.
+size ``cameras x parameters``. It is assembled camera pair by camera pair from the pairs of
+observations that share a point (one BLAS product per camera pair, with ``Y = W L^{-T}`` and
+``V = L L^T``): the cost is linear in the observations for bounded track length. It is solved
+by a dense Cholesky factorisation, or ``scipy.sparse.linalg.splu`` above 2500 camera
+parameters. Damping is Marquardt's (``D = diag``), updated by the gain ratio as in Madsen,
+Nielsen & Tingleff (2004), *Methods for non-linear least squares problems*, section 3.2, with
+one undamped step before a run is called converged (the damping would otherwise stall the
+directions that only the priors hold). Camera parameters are scaled so one unit moves the image
+by about one pixel (root mean square over the camera's observations), which makes the
+iteration, the priors and the stopping tests independent of the units of the inputs.
 
-Outliers are then removed iteratively: an observation whose residual exceeds
-``outlier_threshold_px`` (by default ``outlier_sigmas`` robust standard deviations) is marked,
-points left with fewer than two observations are dropped, a camera left with fewer than
-``min_observations`` (default ``2 x`` its parameter count) is reset to what it was and held,
-and the adjustment is repeated until the inlier set stops changing.
+The stages:
+
+1. *robust warm start*: the robust ``loss`` at a scale ``s`` three times the spread of the
+   initial residuals, shrunk (by 3 at most per stage) while the spread falls, to steps of 2 %
+   of ``s``; plain reweighting (a majoriser of the robust cost) far from the solution;
+2. *outlier rounds*: an observation whose residual exceeds ``outlier_threshold_px`` (by
+   default ``outlier_sigmas`` robust standard deviations) is marked, points left with fewer
+   than two observations are dropped, a camera left with fewer than ``min_observations``
+   (default ``2 x`` its parameter count) is reset to what it was and held, and the inliers are
+   adjusted with ``final_loss`` (least squares by default: no gross error is left, and it
+   converges quadratically; a robust ``final_loss`` gets the second-order correction of
+   Triggs et al. section 4.3, where it keeps the rows real), until the inlier set settles.
 """
 
 from __future__ import annotations
@@ -456,6 +467,8 @@ class _Problem:
         self.prior_w = None  # (C, pmax): 1 / sigma^2 in scaled units
         self.lambda0 = 1e-4
         self.lam_last = None
+        self.callback = None
+        self.callback_seconds = 0.0
 
     # -- evaluation --
     def params_list(self, z):
@@ -525,13 +538,22 @@ class _Problem:
         c += float(np.sum(self.prior_w * z * z))
         return c + self.anchors.cost(points, active_pts)
 
-    def _record(self, stage, r, cost, lam, step_px=float("nan")):
+    def _record(self, stage, r, cost, lam, step_px=float("nan"), state=None):
         e2 = np.sum(r * r, axis=1)
-        self.history.append({
-            "iteration": self.iterations, "seconds": time.perf_counter() - self.t0,
+        entry = {
+            "iteration": self.iterations, "seconds": time.perf_counter() - self.t0 - self.callback_seconds,
             "rms_px": float(np.sqrt(np.mean(e2))) if e2.size else float("nan"),
             "cost": float(cost), "lambda": float(lam), "stage": stage, "step_px": float(step_px),
-        })
+        }
+        self.history.append(entry)
+        if self.callback is not None and state is not None:
+            t = time.perf_counter()
+            z, points = state
+            params = self.params_list(z)
+            cams = [c.corrected(p) if self.free[j] and np.any(p != 0) else c.camera
+                    for j, (c, p) in enumerate(zip(self.corr, params))]
+            self.callback(dict(entry), cams, points.copy())
+            self.callback_seconds += time.perf_counter() - t
 
     # -- one damped Gauss-Newton step by the Schur complement --
     def layout(self, obs):
@@ -636,7 +658,7 @@ class _Problem:
         cost = self.cost(r, z, points, active_pts, s)
         if not math.isfinite(cost):
             return z, points, False, "non-finite residuals at the start"
-        self._record(stage, r, cost, lam)
+        self._record(stage, r, cost, lam, state=(z, points))
         for _ in range(max_iter):
             zz = np.sum(r * r, axis=1) / (s * s)
             w = self.drho(zz) / self.sigma0**2
@@ -673,7 +695,7 @@ class _Problem:
                 lam = max(lam, 1e-15)
                 nu = 2.0
                 r, jc, jx = self.linearize(z, points, obs)
-                self._record(stage, r, cost, lam, step_px)
+                self._record(stage, r, cost, lam, step_px, state=(z, points))
                 if decrease <= tol * max(cost, 1e-300) or step_px < step_tol_px:
                     if lam > _LAMBDA_POLISH and not polished:
                         polished = True
@@ -715,7 +737,7 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
                   adjust_drift: bool = False, rpc_affine: bool = False, gcps: GroundControl | None = None,
                   heights: HeightPrior | None = None, outlier_threshold_px=None, outlier_sigmas: float = 4.0,
                   max_outlier_rounds: int = 6, outlier_change_tol: float = 1e-3, min_observations=None, max_iterations: int = 100,
-                  tol: float = 1e-6) -> BundleResult:
+                  tol: float = 1e-6, callback=None) -> BundleResult:
     """Adjust cameras and tie points to minimise the robust reprojection error (module docstring).
 
     Parameters
@@ -767,6 +789,10 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
         Levenberg-Marquardt iterations per stage.
     tol : float
         Relative cost decrease below which an iteration counts as converged.
+    callback : callable, optional
+        ``callback(entry, cameras, points)`` after the start of each stage and every accepted
+        iteration: the :attr:`BundleResult.history` entry, the current corrected cameras and a
+        copy of the points. Its own time is left out of the ``seconds`` it is given.
 
     Returns
     -------
@@ -835,6 +861,7 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
     free = np.array([s == "adjusted" for s in status])
 
     prob = _Problem(corr, ci, pi, px, m, free, anchors, loss, sigma0, float(prior_sigma_px), t0)
+    prob.callback = callback
     all_obs = np.arange(ci.size)
     point_ok = np.all(np.isfinite(pts0), axis=1)
     res0 = np.full((ci.size, 2), np.nan)

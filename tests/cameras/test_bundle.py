@@ -427,3 +427,35 @@ def test_sloped_reference_surface_anchors_the_block_in_plan():
     err_slope = max(camera_error_px(c, t, pts) for c, t in zip(r_slope.cameras, true))
     assert err_slope < 0.5 * err_flat and err_slope < 1.0, (err_slope, err_flat)
     assert np.median(np.linalg.norm(fr.to_local(r_slope.points)[:, :2] - enu[:, :2], axis=1)) < 5.0
+
+
+def test_sparse_reduced_system_matches_dense(monkeypatch):
+    import cameras.bundle as ba
+
+    b = make_block(n_cams=4, n_pts=120, seed=17)
+    args = (b["cams"], b["ci"], b["pi"], b["pix"])
+    dense = bundle_adjust(*args, fixed=[0], heights=heights_of(b["pts"], sigma=2.0))
+    monkeypatch.setattr(ba, "_DENSE_LIMIT", 6)  # 4 cameras x 6 parameters: the sparse LU path
+    sparse = bundle_adjust(*args, fixed=[0], heights=heights_of(b["pts"], sigma=2.0))
+    assert sparse.iterations == dense.iterations
+    for cd, cs in zip(dense.cameras, sparse.cameras):
+        np.testing.assert_allclose(cs.project(b["pts"]), cd.project(b["pts"]), rtol=0, atol=1e-6)
+
+
+def test_callback_sees_every_accepted_iteration():
+    b = make_block(n_cams=3, n_pts=80, seed=18)
+    seen = []
+
+    def cb(entry, cams, pts):
+        assert len(cams) == 3 and pts.shape == (len(b["pts"]), 3)
+        seen.append((entry, cams, pts))
+
+    res = bundle_adjust(b["cams"], b["ci"], b["pi"], b["pix"], fixed=[0], callback=cb)
+    assert 3 <= len(seen) <= len(res.history)
+    assert [e["iteration"] for e, _, _ in seen] == sorted(e["iteration"] for e, _, _ in seen)
+    # the last state reported is the result
+    _, cams, pts = seen[-1]
+    for c, r in zip(cams, res.cameras):
+        np.testing.assert_allclose(c.project(b["pts"]), r.project(b["pts"]), rtol=0, atol=1e-9)
+    ok = res.point_valid
+    np.testing.assert_allclose(pts[ok], res.points[ok], rtol=0, atol=1e-9)

@@ -95,6 +95,8 @@ _TRIGGS_MIN_D = 0.05
 _RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
 #: the damping of the final, essentially undamped Gauss-Newton steps
 _LAMBDA_POLISH = 1e-12
+#: largest dense (camera parameters x 3 points) matrix the BLAS route of the reduced system builds
+_DENSE_PRODUCT_MAX = 2e7
 #: above this many camera parameters the reduced system is solved as a sparse matrix
 _DENSE_LIMIT = 2500
 
@@ -409,17 +411,41 @@ class _Layout:
         self.ka = keys[cut[:-1]] // n_cams if keys.size else np.zeros(0, int)
         self.kb = keys[cut[:-1]] % n_cams if keys.size else np.zeros(0, int)
 
-    def reduced_system(self, Ud, Y, C, P):
-        """``S`` as a dense array (few camera parameters) or a CSC sparse matrix."""
+    def _dense_product(self, Y, C, P, m):
+        """``sum_i Z_i Z_i^T`` with ``Z`` the ``(C P, 3 M)`` matrix of the ``Y`` blocks, by BLAS."""
+        import scipy.linalg.blas as blas
+
+        rows = self.ci[:, None, None] * P + np.arange(P)[None, :, None]
+        cols = self.pi[:, None, None] * 3 + np.arange(3)[None, None, :]
+        lin = (rows * (3 * m) + cols).ravel()
+        Z = np.bincount(lin, weights=Y.ravel(), minlength=C * P * 3 * m).reshape(C * P, 3 * m)
+        upper = blas.dsyrk(1.0, Z)
+        return np.triu(upper) + np.triu(upper, 1).T
+
+    def reduced_system(self, Ud, Y, C, P, m):
+        """``S`` as a dense array (few camera parameters) or a CSC sparse matrix.
+
+        For a dense ``S`` and a cost model of this machine's rates (a BLAS product of the dense
+        ``(C P) x 3M`` matrix against gathering the observation pairs), the cheaper route is
+        taken: the dense product for a few cameras with long tracks, the pairs otherwise.
+        """
+        dense_cost = 2e-10 * (C * P) ** 2 * 3 * m
+        pair_cost = 7.5e-7 * self.pa.size * (P / 6.0) ** 2
+        if C * P <= _DENSE_LIMIT and dense_cost < pair_cost and C * P * 3 * m <= _DENSE_PRODUCT_MAX:
+            S = -self._dense_product(Y, C, P, m)
+            blk = np.arange(C)[:, None] * P + np.arange(P)[None, :]
+            S[blk[:, :, None], blk[:, None, :]] += Ud
+            return S
         diag = Ud.copy()
         for j, sel in self.cam_groups:
             Yj = Y[sel].transpose(1, 0, 2).reshape(P, -1)
             diag[j] -= Yj @ Yj.T
-        Ya = Y[self.pa]
-        Yb = Y[self.pb]
+        # (P, 3 x pairs) layouts, so each camera pair's block is one matrix product of two slices
+        Ya = np.ascontiguousarray(Y[self.pa].transpose(1, 0, 2)).reshape(P, -1)
+        Yb = np.ascontiguousarray(Y[self.pb].transpose(1, 0, 2)).reshape(P, -1)
         blocks = np.empty((len(self.key_bounds), P, P))
         for k, (s0, s1) in enumerate(self.key_bounds):
-            blocks[k] = np.tensordot(Ya[s0:s1], Yb[s0:s1], axes=([0, 2], [0, 2]))
+            blocks[k] = Ya[:, 3 * s0:3 * s1] @ Yb[:, 3 * s0:3 * s1].T
         same = self.ka == self.kb
         if np.any(same):  # a camera seeing one point twice: both orders land on its diagonal
             diag[self.ka[same]] -= blocks[same] + blocks[same].transpose(0, 2, 1)
@@ -567,12 +593,17 @@ class _Problem:
         act = self.active_params  # (C, P)
         # rows whitened by M = sqrt(w) (I - alpha u u^T), u = r / |r|; residuals by sqrt(w) / (1 - alpha)
         # so that M^T M = w I + 2 rho'' r r^T and the gradient J^T M^T r~ = w J^T r is kept
-        nr = np.linalg.norm(r, axis=1)
-        u = r / np.where(nr > 0, nr, 1.0)[:, None]
-        M = sw[:, None, None] * (np.eye(2)[None] - alpha[:, None, None] * u[:, :, None] * u[:, None, :])
         # scaled camera Jacobian, zero on inactive parameters
-        A = M @ (jc * (self.col_scale * act)[ci][:, None, :])  # (n, 2, P)
-        B = M @ jx  # (n, 2, 3)
+        jcs = jc * (self.col_scale * act)[ci][:, None, :]  # (n, 2, P)
+        if np.any(alpha):
+            nr = np.linalg.norm(r, axis=1)
+            u = r / np.where(nr > 0, nr, 1.0)[:, None]
+            M = sw[:, None, None] * (np.eye(2)[None] - alpha[:, None, None] * u[:, :, None] * u[:, None, :])
+            A = M @ jcs
+            B = M @ jx  # (n, 2, 3)
+        else:
+            A = jcs * sw[:, None, None]
+            B = jx * sw[:, None, None]
         rw = r * (sw / (1.0 - alpha))[:, None]
         U = np.zeros((C, P, P))
         gc = np.zeros((C, P))
@@ -614,7 +645,7 @@ class _Problem:
         Y = Wo @ Linv[pi].transpose(0, 2, 1)  # W L^-T, (n, P, 3)
         vx = (Vinv @ gx[:, :, None])[..., 0]
         rhs = -gc + sum_by_index(ci, (Wo @ vx[pi][:, :, None])[..., 0], C)
-        S = lay.reduced_system(Ud, Y, C, P)
+        S = lay.reduced_system(Ud, Y, C, P, m)
         if isinstance(S, np.ndarray):
             try:
                 dc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, lower=True, check_finite=False),
@@ -637,7 +668,7 @@ class _Problem:
         damp = float(np.sum(lam * dU * act * dcm * dcm) + np.sum(lam * dV * dx * dx))
         pred = -g_dot + damp
         # image motion of the step (pixels, unweighted), for the stopping test
-        jd = (jc * (self.col_scale * act)[ci][:, None, :] @ dcm[ci][:, :, None])[..., 0] + (jx @ dx[pi][:, :, None])[..., 0]
+        jd = np.sum(jcs * dcm[ci][:, None, :], axis=2) + np.sum(jx * dx[pi][:, None, :], axis=2)
         step_px = float(np.sqrt(np.mean(np.sum(jd * jd, axis=1)))) if jd.size else 0.0
         return dcm, dx, pred, step_px
 

@@ -258,8 +258,8 @@ class PinholeCorrection(Correction):
     def linearize(self, params, xyz):
         p = self._check_params(params)
         xyz = as_points(xyz)
-        cam = self.corrected(p)
-        pix = cam.project(xyz)
+        cam = self._camera_at(p)
+        pix = self.project(p, xyz)
         jx = cam.jacobian(xyz)
         xc = cam.to_camera_frame(xyz)
         d_pix_d_xc = jx @ cam.R.T

@@ -429,16 +429,21 @@ def test_sloped_reference_surface_anchors_the_block_in_plan():
     assert np.median(np.linalg.norm(fr.to_local(r_slope.points)[:, :2] - enu[:, :2], axis=1)) < 5.0
 
 
-def test_sparse_reduced_system_matches_dense(monkeypatch):
+def test_the_three_routes_to_the_reduced_system_agree(monkeypatch):
+    """Dense BLAS product, per-camera-pair products of observation pairs, and the sparse LU."""
     import cameras.bundle as ba
 
     b = make_block(n_cams=4, n_pts=120, seed=17)
     args = (b["cams"], b["ci"], b["pi"], b["pix"])
-    dense = bundle_adjust(*args, fixed=[0], heights=heights_of(b["pts"], sigma=2.0))
-    monkeypatch.setattr(ba, "_DENSE_LIMIT", 6)  # 4 cameras x 6 parameters: the sparse LU path
-    sparse = bundle_adjust(*args, fixed=[0], heights=heights_of(b["pts"], sigma=2.0))
-    assert sparse.iterations == dense.iterations
-    for cd, cs in zip(dense.cameras, sparse.cameras):
+    kw = dict(fixed=[0], heights=heights_of(b["pts"], sigma=2.0))
+    blas = bundle_adjust(*args, **kw)
+    monkeypatch.setattr(ba, "_DENSE_PRODUCT_MAX", 0)  # the observation-pair route
+    pairs = bundle_adjust(*args, **kw)
+    monkeypatch.setattr(ba, "_DENSE_LIMIT", 6)  # 4 cameras x 6 parameters: a sparse S, LU
+    sparse = bundle_adjust(*args, **kw)
+    assert blas.iterations == pairs.iterations == sparse.iterations
+    for cd, cp, cs in zip(blas.cameras, pairs.cameras, sparse.cameras):
+        np.testing.assert_allclose(cp.project(b["pts"]), cd.project(b["pts"]), rtol=0, atol=1e-6)
         np.testing.assert_allclose(cs.project(b["pts"]), cd.project(b["pts"]), rtol=0, atol=1e-6)
 
 

@@ -178,8 +178,9 @@ class BundleResult:
     per_camera : list of dict
         For each camera: ``index``, ``kind``, ``n_observations``, ``n_inliers``, ``adjusted``,
         ``status`` (``"adjusted"``, ``"fixed"``, ``"no observations"``,
-        ``"too few inliers"``), ``rms_before``/``rms_after``/``median_after``/``max_after`` (px)
-        and the correction's parameters.
+        ``"too few inliers"``), ``rms_before``, ``median_before``, ``max_before``, ``rms_after``,
+        ``median_after``, ``max_after`` (px, over its inliers) and ``correction`` (the
+        correction's parameters by name, with summary sizes).
     params : list of (P_j,) float
         Correction parameters per camera (:attr:`corrections` gives their names and units).
     corrections : list of Correction
@@ -1020,7 +1021,8 @@ def bundle_adjust(cameras, cam_idx, pt_idx, pix, points=None, *, fixed=(), loss_
             "index": j, "kind": getattr(cameras[j], "kind", type(cameras[j]).__name__),
             "n_observations": int(sel.sum()), "n_inliers": int((sel & inl).sum()),
             "adjusted": bool(free[j]), "status": status[j],
-            "rms_before": cb[0], "rms_after": ca[0], "median_after": ca[1], "max_after": ca[2],
+            "rms_before": cb[0], "median_before": cb[1], "max_before": cb[2],
+            "rms_after": ca[0], "median_after": ca[1], "max_after": ca[2],
             "correction": corr[j].summary(params[j]),
         })
     if not message:

@@ -90,7 +90,7 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                    help="hold this image's camera as it is (repeatable; an image name)")
     g.add_argument("--no-altimetry", action="store_true", help="do not anchor tie-point heights on LOLA shots")
     g.add_argument("--anchor-radius-m", type=float, default=None,
-                   help="LOLA shots within this distance of a tie point set its height (default 5 GSD, at least 15 m)")
+                   help="LOLA shots within this distance of a tie point set its height and slope (default 5 GSD)")
     add_common(p)
     p.set_defaults(func=run)
     return p
@@ -245,6 +245,10 @@ def run(args) -> int:
         v = getattr(args, opt)
         if not (math.isfinite(v) and v > 0):
             raise UsageError(f"--{opt.replace('_', '-')} must be a positive number, got {v}")
+    for opt in ("anchor_radius_m", "pointing_sigma_urad", "position_sigma_m"):
+        v = getattr(args, opt)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise UsageError(f"--{opt.replace('_', '-')} must be a positive number, got {v}")
     if not args.suffix or "/" in args.suffix or os.sep in args.suffix:
         raise UsageError(f"--suffix {args.suffix!r}: give a non-empty file-name suffix without a path separator")
     ds = load_dataset(args.dataset)
@@ -284,7 +288,7 @@ def run(args) -> int:
     heights, n_anchor = None, 0
     if ds.altimetry and not args.no_altimetry:
         pts0 = triangulate(cameras, tp.cam_idx, tp.pt_idx, tp.pix)
-        radius = args.anchor_radius_m if args.anchor_radius_m is not None else max(15.0, 5.0 * ds.gsd_m)
+        radius = args.anchor_radius_m if args.anchor_radius_m is not None else 5.0 * ds.gsd_m
         heights, n_anchor = _height_anchors(ds, pts0, ds.body, radius)
         log.info("%d tie points anchored on LOLA shots within %.1f m", n_anchor, radius)
     else:
@@ -315,7 +319,8 @@ def run(args) -> int:
             entry = {
                 "name": rec.name, "camera": str(rec.camera), "adjusted_camera": None if written is None else str(written),
                 "status": pc["status"], "n_observations": pc["n_observations"], "n_inliers": pc["n_inliers"],
-                "rms_before_px": pc["rms_before"], "rms_after_px": pc["rms_after"],
+                "rms_before_px": pc["rms_before"], "median_before_px": pc["median_before"],
+                "max_before_px": pc["max_before"], "rms_after_px": pc["rms_after"],
                 "median_after_px": pc["median_after"], "max_after_px": pc["max_after"],
                 "correction": pc["correction"],
             }

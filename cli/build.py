@@ -30,8 +30,8 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("dataset", help="dataset directory (with scene.json)")
     p.add_argument("--out", required=True, help="output directory (refused if it exists, unless --overwrite)")
-    p.add_argument("--model", default=DEFAULT_MODEL, choices=MODEL_NAMES,
-                   help=f"field model (default {DEFAULT_MODEL})")
+    p.add_argument("--model", default=None, choices=MODEL_NAMES,
+                   help=f"field model (default {DEFAULT_MODEL}; with --resume the checkpoint's)")
     p.add_argument("--quality", default="standard", choices=QUALITIES,
                    help="time/accuracy trade-off (default standard)")
     p.add_argument("--max-seconds", type=float, default=None, help="wall-clock budget of training, seconds")

@@ -66,8 +66,9 @@ class BuildOptions:
     """What ``build`` does; each field is a ``lunar-dem build`` option."""
 
     #: field model: ``surface`` (the learned height field) or a density model (``nerf``, ``rff``,
-    #: ``gaussnerf``, ``snerf``, ``satnerf``)
-    model: str = DEFAULT_MODEL
+    #: ``gaussnerf``, ``snerf``, ``satnerf``); None: :data:`DEFAULT_MODEL`, or on ``resume`` the
+    #: checkpoint's model
+    model: str | None = None
     #: ``draft``, ``standard`` or ``fine``: trades time for accuracy (docs/benchmarks/accuracy-vs-time.md)
     quality: str = "standard"
     #: wall-clock budget of the training stage, seconds (None: the quality preset's iterations)
@@ -189,9 +190,19 @@ def _prepare_out(out: Path, opts: BuildOptions) -> Path:
 
 
 def _adjusted_dataset(ds: Dataset, out: Path, progress: bool) -> tuple[Path, dict]:
+    """Bundle-adjust ``ds`` into ``OUT/bundle_adjust``: its report, corrected cameras and manifest.
+
+    The input dataset folder is left as it is. A folder that already holds an adjusted manifest
+    and report exists only on ``--resume`` (a fresh build starts from an empty ``OUT``): its
+    cameras are the ones the checkpoint was trained on, so they are reused, not adjusted again.
+    """
     from .adjust import adjust_dataset
 
-    result = adjust_dataset(ds, out / "bundle_adjust", progress=progress)
+    ba = out / "bundle_adjust"
+    if (ba / "scene.json").is_file() and (ba / "bundle_report.json").is_file():
+        load_dataset(ba)  # still a valid dataset (its cameras and images exist)
+        return ba, json.loads((ba / "bundle_report.json").read_text())
+    result = adjust_dataset(ds, ba, cameras_dir=ba / "cameras", write_manifest=True, progress=progress)
     return result.dataset_dir, result.report
 
 
@@ -321,6 +332,30 @@ def _json_safe(obj):
     return obj
 
 
+def _checkpoint_model(ckpt: Path) -> str:
+    import torch
+
+    try:
+        return str(torch.load(ckpt, map_location="cpu", weights_only=True)["config"]["model"])
+    except (OSError, RuntimeError, KeyError, TypeError) as exc:
+        raise OutputError(f"--resume: cannot read the checkpoint {ckpt} ({exc}); rebuild without --resume") from None
+
+
+class _TrainingLog:
+    """Training progress as log lines (when there is no progress bar): the first record, then
+    at most one every ``every_s`` seconds of training."""
+
+    def __init__(self, every_s: float = 10.0):
+        self.every_s = every_s
+        self.last = None
+
+    def __call__(self, rec: dict, field_) -> None:
+        if self.last is None or rec["seconds"] - self.last >= self.every_s:
+            self.last = rec["seconds"]
+            log.info("training: step %d, %.1f s, loss %.4g, PSNR %.2f dB", rec["iter"], rec["seconds"],
+                     rec["loss"], rec["psnr"])
+
+
 def build(dataset_dir, out_dir, options: BuildOptions | None = None, **changes) -> dict:
     """Train a field on a dataset and write its DEM products and ``report.json``.
 
@@ -369,12 +404,16 @@ def build(dataset_dir, out_dir, options: BuildOptions | None = None, **changes) 
         timings["bundle_adjust"] = time.perf_counter() - t
 
     ckpt = out / "checkpoints" / "field.pt"
+    model = opts.model or (_checkpoint_model(ckpt) if opts.resume else DEFAULT_MODEL)
     t = time.perf_counter()
+    log.info("training %s (%s) on %d images; Ctrl-C stops and keeps the checkpoint %s",
+             model, opts.quality, len(ds.images), ckpt)
     try:
         trained = train_field(
-            train_dir, opts.model, max_seconds=opts.max_seconds, iters=opts.iters, seed=opts.seed,
+            train_dir, model, max_seconds=opts.max_seconds, iters=opts.iters, seed=opts.seed,
             quality=opts.quality, anchors=opts.anchors, progress=opts.progress, checkpoint=ckpt,
-            resume=ckpt if opts.resume else None, **({} if opts.resume else dict(opts.overrides)))
+            resume=ckpt if opts.resume else None, callback=None if opts.progress else _TrainingLog(),
+            **({} if opts.resume else dict(opts.overrides)))
     except OSError as exc:
         raise _os_error(out, exc) from None
     timings["train"] = time.perf_counter() - t
@@ -387,9 +426,8 @@ def build(dataset_dir, out_dir, options: BuildOptions | None = None, **changes) 
         t = time.perf_counter()
         grid = _grid(trained, ds, opts)
         products = trained.ortho_products(grid, progress=opts.progress)
-        tags = {"MODEL": trained.config.model, "QUALITY": opts.quality, "SOFTWARE": f"lunar-satnerf {__version__}",
-                "INPUT_DATASET": str(Path(dataset_dir).resolve()),
-                "INPUT_IMAGES": ",".join(r.image.name for r in ds.images)}
+        tags = {"MODEL": trained.config.model, "QUALITY": opts.quality,
+                "INPUTS": [str(ds.root / "scene.json"), *(str(r.image) for r in ds.images), str(ckpt)]}
         written = _write_products(stage, products, ds, tags)
         _quicklook(stage, products)
         timings["extract"] = time.perf_counter() - t

@@ -10,8 +10,11 @@ Layout of every product this module writes (``gdalinfo`` shows it):
 * tags: ``PRODUCT`` (the kind: dem, albedo, shadowfree, uncertainty, hillshade, error ...),
   ``UNITS``, ``VERTICAL_REFERENCE`` (DEMs: height above the 1 737 400 m sphere),
   ``BODY``, ``IAU_2015_CODE`` (a polar stereographic CRS reads back unnamed, so the code is kept
-  in a tag too), ``SOFTWARE`` (lunar-satnerf and its version), ``CREATED`` (UTC) and
-  ``INPUTS`` (JSON list of what made the product); the band carries a description and its unit;
+  in a tag too), ``SOFTWARE`` (lunar-satnerf and its version), ``CREATED`` (UTC,
+  ``YYYY-MM-DDTHH:MM:SSZ``: a ``CREATED`` tag the caller gives, else the time of
+  ``SOURCE_DATE_EPOCH`` where that environment variable is set, as reproducible builds define it,
+  else now) and ``INPUTS`` (JSON list of what made the product); the band carries a description
+  and its unit. With ``CREATED`` fixed, the same array, grid and tags give byte-identical files;
 * written block by block into a temporary tiled GeoTIFF beside the destination, copied to the
   COG layout by GDAL (which streams, so memory stays bounded), then renamed onto the destination:
   a failed run leaves nothing half-written.
@@ -51,6 +54,7 @@ __all__ = [
     "vertical_reference",
     "raster_info",
     "BLOCK_SIZE",
+    "created_time",
 ]
 
 log = logging.getLogger(__name__)
@@ -261,6 +265,41 @@ def _tag_value(v) -> str:
     return str(v)
 
 
+def created_time(value=None) -> str:
+    """The ``CREATED`` tag text, UTC ``YYYY-MM-DDTHH:MM:SSZ``.
+
+    ``value`` (an ISO 8601 string such as ``"2024-01-01T00:00:00Z"``, or a
+    :class:`datetime.datetime`; a time without a zone is taken as UTC) is converted to UTC. Without
+    one, the time of the ``SOURCE_DATE_EPOCH`` environment variable (integer seconds since
+    1970-01-01 UTC) is used where it is set, so reruns are byte-identical, else the current time.
+
+    >>> created_time("2024-01-01T02:00:00+02:00")
+    '2024-01-01T00:00:00Z'
+
+    Raises :class:`DEMError` for an unreadable ``value`` or ``SOURCE_DATE_EPOCH``.
+    """
+    if value is None:
+        env = os.environ.get("SOURCE_DATE_EPOCH")
+        if env is None or env.strip() == "":
+            when = _dt.datetime.now(_dt.timezone.utc)
+        else:
+            try:
+                when = _dt.datetime.fromtimestamp(int(env.strip()), _dt.timezone.utc)
+            except (ValueError, OverflowError, OSError):
+                raise DEMError(f"SOURCE_DATE_EPOCH must be integer seconds since 1970-01-01 UTC, got {env!r}; "
+                               "fix or unset it") from None
+    elif isinstance(value, _dt.datetime):
+        when = value
+    else:
+        try:
+            when = _dt.datetime.fromisoformat(str(value).strip())
+        except ValueError:
+            raise DEMError(f"tag CREATED must be an ISO 8601 time such as '2024-01-01T00:00:00Z', got {value!r}") from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=_dt.timezone.utc)
+    return when.astimezone(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
 def _standard_tags(grid: MapGrid, kind: str, units: str, tags) -> dict:
     body = grid.body
     out = {
@@ -269,15 +308,19 @@ def _standard_tags(grid: MapGrid, kind: str, units: str, tags) -> dict:
         "BODY": body.name,
         "BODY_RADIUS_M": f"{body.radius:.3f}",
         "SOFTWARE": software_version(),
-        "CREATED": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
     }
     if grid.iau_code is not None:
         out["IAU_2015_CODE"] = str(grid.iau_code)
+    created = None
     for k, v in (tags or {}).items():
         key = str(k).upper()
         if not re.match(r"^[A-Z0-9_.\-]+$", key):
             raise DEMError(f"tag name {k!r} must hold only letters, digits, '_', '.', '-'")
+        if key == "CREATED":
+            created = v
+            continue
         out[key] = _tag_value(v)
+    out["CREATED"] = created_time(created)
     return out
 
 
@@ -301,7 +344,8 @@ class RasterWriter:
     count:
         Number of bands.
     tags:
-        Extra tags (names upper-cased; lists and dicts stored as JSON).
+        Extra tags (names upper-cased; lists and dicts stored as JSON). A ``CREATED`` tag (ISO
+        8601 or a datetime) replaces the creation time (:func:`created_time`).
     descriptions:
         Band descriptions (default from the kind).
 
@@ -496,17 +540,21 @@ def write_dem(dem: DEM, path, tags=None) -> Path:
 
     Tags: the DEM's own, then ``tags`` (e.g. ``{"INPUTS": [...], "METHOD": "expected depth"}``),
     plus ``PRODUCT=dem``, ``UNITS=metre``, ``VERTICAL_REFERENCE`` (height above the body's
-    sphere), ``IAU_2015_CODE``, ``SOFTWARE``, ``CREATED``. Returns the path.
+    sphere), ``IAU_2015_CODE``, ``SOFTWARE``, ``CREATED``. A ``CREATED`` in ``tags`` is kept
+    (:func:`created_time`; fix it for byte-identical reruns); one among the DEM's own tags (read
+    from an older file) is replaced by the time of writing. Returns the path.
     """
     if not isinstance(dem, DEM):
         raise DEMError(f"write_dem needs a dem.DEM, got {type(dem).__name__}")
     # tags inherited from a foreign file (a PDS label, an ISIS cube) may have any name: make them
     # valid GDAL metadata keys; the caller's own tags are checked strictly
     merged = {re.sub(r"[^A-Z0-9_.\-]", "_", str(k).upper()): v for k, v in dem.tags.items()}
+    # the DEM's own CREATED (read from an older file) is stale: the file written now is new
     merged.pop("PRODUCT", None)
+    merged.pop("CREATED", None)
     merged.update({str(k).upper(): v for k, v in (tags or {}).items()})
     merged.setdefault("VERTICAL_REFERENCE", vertical_reference(dem.grid.body))
-    for k in ("UNITS", "SOFTWARE", "CREATED", "BODY", "BODY_RADIUS_M", "IAU_2015_CODE", "AREA_OR_POINT"):
+    for k in ("UNITS", "SOFTWARE", "BODY", "BODY_RADIUS_M", "IAU_2015_CODE", "AREA_OR_POINT"):
         merged.pop(k, None)
     nodata = None if math.isnan(dem.nodata) else dem.nodata
     return write_raster(path, dem.heights, dem.grid, kind="dem", units="metre", tags=merged, nodata=nodata)

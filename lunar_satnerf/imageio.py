@@ -5,10 +5,17 @@ pixels while reporting success, so arrays are always passed as ``(H, W, 1)``; an
 only ``ImageDescription`` of the metadata, so radiometric scales live in ``scene.json``.
 Writes go to a temporary name in the same folder and are renamed, so a failed write leaves
 nothing behind.
+
+OpenImageIO stamps every TIFF with a ``DateTime`` tag of the current local time (it ignores
+``SOURCE_DATE_EPOCH``) unless the spec carries one, which it writes as given; PNGs get no time
+unless one is given. :func:`write_image` therefore sets ``DateTime`` itself from its
+``datetime`` argument, or from ``SOURCE_DATE_EPOCH`` (reproducible builds), so that the same
+pixels and time give byte-identical files.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
 import os
 from pathlib import Path
 
@@ -16,7 +23,7 @@ import numpy as np
 
 from .errors import DatasetError
 
-__all__ = ["read_image", "write_image", "image_size"]
+__all__ = ["read_image", "write_image", "image_size", "tiff_datetime"]
 
 _FORMATS = {np.dtype(np.uint16): "uint16", np.dtype(np.float32): "float", np.dtype(np.uint8): "uint8"}
 
@@ -27,10 +34,50 @@ def _oiio():
     return oiio
 
 
-def write_image(path, array, description: str | None = None) -> Path:
+def tiff_datetime(when=None) -> str | None:
+    """The TIFF ``DateTime`` text ``"YYYY:MM:DD HH:MM:SS"`` (UTC) of a time, or None.
+
+    ``when`` is an ISO 8601 string (``"2024-01-02T03:04:05Z"``; a time without a zone is taken
+    as UTC) or a :class:`datetime.datetime`. With ``when=None`` the time of the
+    ``SOURCE_DATE_EPOCH`` environment variable (integer seconds since 1970-01-01 UTC) where it is
+    set, else None (the writer stamps the current time).
+
+    >>> tiff_datetime("2024-01-02T05:04:05+02:00")
+    '2024:01:02 03:04:05'
+
+    Raises :class:`DatasetError` for an unreadable ``when`` or ``SOURCE_DATE_EPOCH``.
+    """
+    if when is None:
+        env = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+        if not env:
+            return None
+        try:
+            t = _dt.datetime.fromtimestamp(int(env), _dt.timezone.utc)
+        except (ValueError, OverflowError, OSError):
+            raise DatasetError(f"SOURCE_DATE_EPOCH must be integer seconds since 1970-01-01 UTC, got {env!r}; "
+                               "fix or unset it") from None
+    elif isinstance(when, _dt.datetime):
+        t = when
+    else:
+        try:
+            t = _dt.datetime.fromisoformat(str(when).strip())
+        except ValueError:
+            raise DatasetError(f"image datetime must be an ISO 8601 time such as '2024-01-01T00:00:00Z', "
+                               f"got {when!r}") from None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=_dt.timezone.utc)
+    return t.astimezone(_dt.timezone.utc).strftime("%Y:%m:%d %H:%M:%S")
+
+
+def write_image(path, array, description: str | None = None, datetime=None) -> Path:
     """Write a ``(H, W)`` uint8 / uint16 / float32 array as a single-band image (TIFF by suffix).
 
-    Returns the path written. Raises :class:`DatasetError` for an unsupported dtype or shape.
+    ``description`` becomes the ``ImageDescription`` tag. ``datetime`` (ISO 8601 string, a
+    :class:`datetime.datetime`, or None) is written as the TIFF ``DateTime`` tag in UTC
+    (:func:`tiff_datetime`); with None, ``SOURCE_DATE_EPOCH`` is honoured where set, else
+    OpenImageIO stamps the current time into TIFFs. Returns the path written.
+
+    Raises :class:`DatasetError` for an unsupported dtype or shape, or an unreadable time.
     """
     oiio = _oiio()
     path = Path(path)
@@ -43,6 +90,9 @@ def write_image(path, array, description: str | None = None) -> Path:
     spec = oiio.ImageSpec(w, h, 1, _FORMATS[arr.dtype])
     if description:
         spec.attribute("ImageDescription", description)
+    stamp = tiff_datetime(datetime)
+    if stamp is not None:
+        spec.attribute("DateTime", stamp)
     if path.suffix.lower() in (".tif", ".tiff"):
         spec.attribute("compression", "zip")
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")

@@ -13,7 +13,8 @@ once-scattered irradiance (``secondary_illumination``; 0 otherwise). A pixel who
 the terrain (beyond the simulated grid) is 0.
 
 The per-view shadow mask is 1 where the hit point receives less than half of the solar disc
-(cast shadow) or faces away from the Sun (``mu0 <= 0``, attached shadow), else 0.
+(cast shadow) or faces away from the Sun (``mu0 <= 0``, attached shadow), else 0
+(:func:`.shadows.in_shadow`, the rule of the map-space ``truth/shadow_fraction.tif`` too).
 """
 
 from __future__ import annotations
@@ -98,7 +99,7 @@ def render_view(scene: SceneModel, camera, sun_body) -> RenderResult:
     img = np.zeros(w * h)
     img[hit] = scene.albedo(p[:, 0], p[:, 1]) * radiance
     mask = np.zeros(w * h, dtype=np.uint8)
-    mask[hit] = ((vis < 0.5) | (mu0 <= 0.0)).astype(np.uint8)
+    mask[hit] = _shadows.in_shadow(vis, mu0).astype(np.uint8)
     vfull = np.zeros(w * h)
     vfull[hit] = vis
     return RenderResult(img.reshape(h, w), mask.reshape(h, w), hit.reshape(h, w), vfull.reshape(h, w))

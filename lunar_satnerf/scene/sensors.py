@@ -40,9 +40,10 @@ import numpy as np
 
 from ..errors import SceneSpecError
 
-__all__ = ["View", "view_geometry", "build_camera", "jitter_terms", "bias_camera", "fit_rpc_camera", "footprint_local"]
+__all__ = ["ACQUISITION_EPOCH", "View", "view_geometry", "build_camera", "jitter_terms", "bias_camera", "fit_rpc_camera", "footprint_local"]
 
-_EPOCH = _dt.datetime(2024, 1, 1, tzinfo=_dt.timezone.utc)
+#: acquisition time of view 0; view ``k`` is taken ``k`` days later (``View.time_iso``)
+ACQUISITION_EPOCH = _dt.datetime(2024, 1, 1, tzinfo=_dt.timezone.utc)
 
 
 @dataclass
@@ -70,7 +71,7 @@ class View:
 
     @property
     def time_iso(self) -> str:
-        return (_EPOCH + _dt.timedelta(days=self.index)).strftime("%Y-%m-%dT%H:%M:%SZ")
+        return (ACQUISITION_EPOCH + _dt.timedelta(days=self.index)).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def _test_indices(n: int, count) -> set:

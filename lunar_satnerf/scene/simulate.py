@@ -11,6 +11,8 @@
     OUT/truth/albedo.tif         albedo on the same grid
     OUT/truth/points.ply         surface points and normals, body-fixed metres
     OUT/truth/shadow_view_000.tif    per-view shadow mask (uint8: 1 in shadow)
+    OUT/truth/shadow_fraction.tif    cast_shadows only: fraction of the views whose Sun is hidden
+                                 at each truth DEM cell (float32, same grid)
     OUT/quicklook.png            the views and the truth hillshade
 
 Steps, in order: views' geometry (seeded), a footprint-derived terrain margin, the terrain
@@ -21,8 +23,16 @@ then the truth products. Every random draw comes from its own stream
 and changing the number of views does not change the terrain.
 
 The output is assembled in a temporary folder beside ``out_dir`` and renamed at the end: a failed
-run leaves nothing behind. ``effect_seconds`` (wall time per simulated effect) is the one part
-of ``scene.json`` that differs between identical runs.
+run leaves nothing behind. Files carry no time of the run: each image and shadow mask is stamped
+(TIFF ``DateTime``) with its view's acquisition time, and the truth rasters' ``CREATED`` tag is
+the acquisition epoch (:data:`.sensors.ACQUISITION_EPOCH`), so the same spec and seed give
+byte-identical files; ``effect_seconds`` (wall time per simulated effect) is the one part of
+``scene.json`` that differs between identical runs.
+
+The shadow-fraction truth layer applies the per-view masks' rule (:func:`.shadows.in_shadow`:
+less than half the solar disc visible, or the Sun below the tangent plane) at the surface point
+of every truth DEM cell under every view's Sun (:func:`.shadows.shadow_fraction`); its time is
+counted in ``effect_seconds["cast_shadows"]``.
 """
 
 from __future__ import annotations
@@ -41,6 +51,7 @@ from ..errors import DatasetError, SceneSpecError
 from . import noise as _noise
 from . import psf as _psf
 from . import sensors as _sensors
+from . import shadows as _shadows
 from .spec import EFFECTS, SceneSpec, load_spec, spec_from_dict, spec_to_dict, with_overrides
 
 __all__ = ["simulate", "resolve_spec", "build_scene", "BuiltScene", "dem_heights", "normalise_terrain"]
@@ -320,11 +331,11 @@ def _simulate_into(spec: SceneSpec, root: Path) -> None:
             exposure = _noise.choose_exposure(spec.noise, v.exposure, img, shadowed)
             dn, scale, offset = _noise.apply_sensor_noise(spec.noise, img, exposure, _rng(seed, _NOISE, v.index))
             scene.add_time("sensor_noise", time.perf_counter() - t0)
-            write_image(root / entry["image"], dn)
+            write_image(root / entry["image"], dn, datetime=v.time_iso)
             entry.update(units="DN", radiometric_scale=scale, radiometric_offset=offset, exposure_s=exposure)
             previews.append(dn.astype(np.float64) * scale + offset)
         else:
-            write_image(root / entry["image"], img.astype(np.float32))
+            write_image(root / entry["image"], img.astype(np.float32), datetime=v.time_iso)
             entry.update(units="I/F")
             previews.append(img)
         if spec.views.sensor == "rpc":
@@ -336,7 +347,7 @@ def _simulate_into(spec: SceneSpec, root: Path) -> None:
             entry["true_camera"] = f"cameras/{v.name}_true.json"
             save_camera(v.camera, root / entry["true_camera"])
         mask_rel = f"truth/shadow_{v.name}.tif"
-        write_image(root / mask_rel, res.shadow_mask)
+        write_image(root / mask_rel, res.shadow_mask, datetime=v.time_iso)
         entry["shadow_mask"] = mask_rel
         masks.append(mask_rel)
         images_entries.append(entry)
@@ -344,14 +355,31 @@ def _simulate_into(spec: SceneSpec, root: Path) -> None:
                  v.emission_deg, v.sun_elevation_deg)
 
     # truth
-    tags = {"SCENE": spec.name, "SEED": str(seed), "GENERATOR": f"lunar-satnerf {__version__} simulate"}
+    # a fixed creation time (not the run's): the same spec and seed give byte-identical files
+    created = _sensors.ACQUISITION_EPOCH.strftime("%Y-%m-%dT%H:%M:%SZ")
+    tags = {"SCENE": spec.name, "SEED": str(seed), "GENERATOR": f"lunar-satnerf {__version__} simulate",
+            "CREATED": created}
     h_dem = dem_heights(hf, frame, grid)
-    dem = DEM(h_dem, grid, tags=tags)
-    write_dem(dem, root / "truth" / "dem.tif")
+    dem = DEM(h_dem, grid, tags={k: v for k, v in tags.items() if k != "CREATED"})
+    write_dem(dem, root / "truth" / "dem.tif", tags={"CREATED": created})
     lon, lat = grid.lonlat()
     enu = frame.lonlat_to_local(lon, lat, h_dem)
     write_raster(root / "truth" / "albedo.tif", albedo(enu[..., 0], enu[..., 1]).astype(np.float32), grid,
                  kind="albedo", units="1", tags=tags)
+    truth = {"dem": "truth/dem.tif", "albedo": "truth/albedo.tif", "points": "truth/points.ply",
+             "shadow_masks": masks}
+    if spec.has("cast_shadows"):
+        t0 = time.perf_counter()
+        suns = np.stack([frame.dirs_to_local(np.asarray(v.sun_body, dtype=np.float64)) for v in views])
+        frac = _shadows.shadow_fraction(scene.caster, enu, hf.normals(enu), suns, scene.solar_disc_deg)
+        write_raster(root / "truth" / "shadow_fraction.tif", frac.astype(np.float32), grid,
+                     kind="shadow_fraction", units="1",
+                     tags={**tags, "VIEWS": [v.name for v in views],
+                           "DEFINITION": "fraction of the views whose Sun is hidden at the cell's surface point "
+                                         "(less than half the solar disc visible, or below the tangent plane)"})
+        truth["shadow_fraction"] = "truth/shadow_fraction.tif"
+        scene.add_time("cast_shadows", time.perf_counter() - t0)
+    truth["spec"] = spec_to_dict(spec)
     spacing = spec.output.points_spacing_m or 2.0 * posting
     ne, nn = max(2, int(round(ew / spacing)) + 1), max(2, int(round(nw / spacing)) + 1)
     pe, pn = np.meshgrid(np.linspace(bounds[0], bounds[1], ne), np.linspace(bounds[2], bounds[3], nn))
@@ -381,8 +409,7 @@ def _simulate_into(spec: SceneSpec, root: Path) -> None:
         "reflectance": spec.reflectance.model,
         "images": images_entries,
         "altimetry": altimetry,
-        "truth": {"dem": "truth/dem.tif", "albedo": "truth/albedo.tif", "points": "truth/points.ply",
-                  "shadow_masks": masks, "spec": spec_to_dict(spec)},
+        "truth": truth,
         "generator": {"software": "lunar-satnerf", "version": __version__, "command": "simulate",
                       "scene": spec.name, "seed": seed, "terrain_margin_m": margin,
                       "relief_m": float(h_dem.max() - h_dem.min()),

@@ -1,4 +1,5 @@
-"""Cast shadows with a finite solar disc: hard geometry, penumbra, agreement with brute force."""
+"""Cast shadows with a finite solar disc: hard geometry, penumbra, agreement with brute force;
+the shadow rule of the masks and the multi-Sun shadow fraction of the truth layer."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from lunar_satnerf.scene.shadows import ShadowCaster, disc_fraction
+from lunar_satnerf.errors import SatNerfError
+from lunar_satnerf.scene.shadows import ShadowCaster, disc_fraction, in_shadow, shadow_fraction
 from lunar_satnerf.scene.terrain import HeightField
 
 R_SUN = math.radians(0.265)
@@ -97,3 +99,61 @@ def test_grazing_sun_on_flat_ground_is_lit_and_finite():
     # at 0.1 deg the lower part of the disc is below the local horizontal plane
     v = sc.visibility(pts, _sun(0.1, 10.0), normals=hf.normals(pts))
     assert np.all((v > 0.6) & (v < 0.9))
+
+
+def _cratered(seed=5, n=161, dx=2.0, rms=0.3):
+    """Craters and roughness on a 320 m square: long low-Sun shadows, rims, attached shadows."""
+    from lunar_satnerf.scene.craters import add_craters, sample_population
+
+    rng = np.random.default_rng(seed)
+    e0 = -0.5 * (n - 1) * dx
+    h = rng.normal(0.0, rms, (n, n))
+    add_craters(h, e0, e0, dx, sample_population(rng, 30, (e0, -e0), (e0, -e0), 8, 90, 2.0, 0.2, 0.036))
+    return HeightField(h, e0, e0, dx), rng
+
+
+def test_in_shadow_is_the_half_disc_and_tangent_plane_rule():
+    vis = np.array([1.0, 0.5, 0.4999, 0.0, 1.0, 1.0])
+    mu0 = np.array([0.3, 0.3, 0.3, 0.3, 0.0, -0.2])
+    assert in_shadow(vis, mu0).tolist() == [False, False, True, True, True, True]
+    assert in_shadow(1.0, np.zeros((2, 3))).shape == (2, 3)
+
+
+@pytest.mark.parametrize("el_deg", [0.8, 3.0, 25.0])
+def test_hidden_decides_like_the_visible_fraction(el_deg):
+    """The decision-only march gives in_shadow(visibility, mu0) point for point."""
+    hf, rng = _cratered()
+    sc = ShadowCaster(hf)
+    e, n = rng.uniform(-150.0, 150.0, (2, 1500))
+    pts = hf.surface_points(e, n)
+    nrm = hf.normals(pts)
+    for az in (35.0, 200.0):
+        s = _sun(el_deg, az)
+        want = in_shadow(sc.visibility(pts, s, normals=nrm), nrm @ s)
+        got = sc.hidden(pts, s, normals=nrm)
+        assert got.dtype == bool
+        assert 0.0 < want.mean() < 1.0 or el_deg > 20.0
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(SatNerfError, match="normals"):
+        sc.hidden(pts, s)
+
+
+def test_shadow_fraction_counts_the_hidden_suns():
+    hf, rng = _cratered(seed=8)
+    sc = ShadowCaster(hf)
+    e, n = np.meshgrid(np.linspace(-120.0, 120.0, 23), np.linspace(-120.0, 120.0, 19))
+    pts = hf.surface_points(e.ravel(), n.ravel()).reshape(19, 23, 3)
+    nrm = hf.normals(pts)
+    suns = np.stack([_sun(1.0, 20.0), _sun(4.0, 140.0), _sun(30.0, 260.0), 3.0 * _sun(0.7, 300.0)])
+    f = shadow_fraction(sc, pts, nrm, suns)
+    assert f.shape == (19, 23) and f.dtype == np.float64
+    want = np.mean([in_shadow(sc.visibility(pts.reshape(-1, 3), s / np.linalg.norm(s), normals=nrm.reshape(-1, 3)),
+                              nrm.reshape(-1, 3) @ (s / np.linalg.norm(s))) for s in suns], axis=0).reshape(19, 23)
+    np.testing.assert_array_equal(f, want)
+    assert set(np.unique(f * 4)) <= {0.0, 1.0, 2.0, 3.0, 4.0} and 0.0 < f.mean() < 1.0
+    # chunking bounds memory and changes nothing
+    np.testing.assert_array_equal(shadow_fraction(sc, pts, nrm, suns, chunk=150), f)
+    with pytest.raises(SatNerfError, match="shape"):
+        shadow_fraction(sc, pts, nrm[..., :2], suns)
+    with pytest.raises(SatNerfError, match="Sun direction"):
+        shadow_fraction(sc, pts, nrm, np.zeros((0, 3)))

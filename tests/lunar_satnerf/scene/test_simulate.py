@@ -1,4 +1,5 @@
-"""simulate(): the dataset directory of the three presets, its truth, the effects, the hard cases."""
+"""simulate(): the dataset directory of the three presets, its truth (with the shadow-fraction
+layer), byte-identical reruns, the effects, the hard cases."""
 
 from __future__ import annotations
 
@@ -149,29 +150,91 @@ def test_polar_floor_is_permanently_shadowed_but_visible(polar):
     assert exposures[1] > 5 * max(exposures[0], exposures[2])
 
 
-def test_same_seed_same_files(tmp_path, small):
-    again = simulate("small", tmp_path / "again", **TINY)
-    for p in sorted(small.rglob("*")):
-        if p.is_dir():
-            continue
-        rel = p.relative_to(small)
-        q = again / rel
-        assert q.is_file(), rel
-        if rel.name == "scene.json":
-            a, b = json.loads(p.read_text()), json.loads(q.read_text())
-            a.pop("effect_seconds"), b.pop("effect_seconds")   # wall-clock timings
-            assert a == b
-        elif rel.suffix == ".tif" and rel.parts[0] == "truth" and rel.stem in ("dem", "albedo"):
-            from dem import read_raster
+def test_polar_shadow_fraction_truth_layer(polar):
+    """truth/shadow_fraction.tif: on the DEM grid, 1 on the permanently shadowed floor, and
+    the per-view masks' verdict at every cell (counted over the views)."""
+    from dem import raster_info, read_dem, read_raster
 
-            np.testing.assert_array_equal(read_raster(p)[0], read_raster(q)[0])   # CREATED tag differs
-        elif rel.suffix in (".tif", ".png"):
-            # OpenImageIO stamps a DateTime tag into every TIFF: compare the pixels
-            a, b = read_image(p), read_image(q)
-            assert a.dtype == b.dtype
-            np.testing.assert_array_equal(a, b)
+    ds = load_dataset(polar)
+    path = ds.truth["shadow_fraction"]
+    assert path == polar / "truth" / "shadow_fraction.tif"
+    info = raster_info(path)
+    assert info["dtype"] == "float32" and info["tags"]["PRODUCT"] == "shadow_fraction" and info["units"] == ("1",)
+    frac, grid, _ = read_raster(path)
+    dem = read_dem(polar / "truth" / "dem.tif")
+    assert grid == dem.grid and np.all(np.isfinite(frac))
+    n = len(ds.images)
+    np.testing.assert_allclose(frac * n, np.rint(frac * n), atol=1e-5)     # a count of views
+    assert frac.min() == 0.0 and frac.max() == 1.0
+    # the floor and lower walls of the 800 m crater (centre 60 E, -40 N; 160 m deep, rim at 400 m)
+    lon, lat = grid.lonlat()
+    h = dem.heights.astype(np.float64)
+    enu = ds.frame.lonlat_to_local(lon, lat, h)
+    r = np.hypot(enu[..., 0] - 60.0, enu[..., 1] + 40.0)
+    floor = r < 250.0
+    assert floor.sum() > 50 and np.all(frac[floor] == 1.0)
+    # the per-view masks agree: project each cell's surface point into each view's mask
+    up = up_from_height(enu[..., 0], enu[..., 1], h, ds.frame.body.radius)
+    pts = ds.frame.to_body(np.stack([enu[..., 0], enu[..., 1], up], -1).reshape(-1, 3))
+    votes, seen = np.zeros(pts.shape[0]), np.zeros(pts.shape[0], bool)
+    agree = []
+    for i, rec in enumerate(ds.images):
+        cam = ds.load_camera(i, true=True)
+        mask = read_image(rec.shadow_mask)
+        pix = cam.project(pts)
+        inside = cam.in_image(pix)
+        c, rr = pix[inside, 0].astype(int), pix[inside, 1].astype(int)
+        certain = np.isin(frac.ravel()[inside], (0.0, 1.0))
+        agree.append(np.mean(mask[rr, c][certain] == frac.ravel()[inside][certain]))
+    # masks are 57 m pixels of whichever surface the pixel centre hits, cells are 38 m
+    assert min(agree) > 0.95, agree
+
+
+def test_shadow_fraction_needs_cast_shadows(tmp_path, monkeypatch):
+    """Without cast_shadows the layer is neither computed nor written nor listed."""
+    import lunar_satnerf.scene.shadows as shadows
+
+    def trap(*a, **k):
+        raise _Computed("shadow_fraction")
+
+    monkeypatch.setattr(shadows, "shadow_fraction", trap)
+    out = simulate("polar", tmp_path / "noshadow", views=2, size=16, effects="sensor_noise")
+    ds = load_dataset(out)
+    assert not (out / "truth" / "shadow_fraction.tif").exists() and "shadow_fraction" not in ds.truth
+    assert ds.truth["shadow_masks"]          # the per-view masks are still written (attached shadows)
+    with pytest.raises(_Computed, match="shadow_fraction"):   # and with cast_shadows it is computed
+        simulate("polar", tmp_path / "shadow", views=2, size=16, effects="cast_shadows")
+
+
+def test_same_seed_same_files(tmp_path, small, monkeypatch):
+    """Every file byte for byte (the images' DateTime and the rasters' CREATED are the
+    acquisition times, not the run's); in scene.json only the wall times differ."""
+    import OpenImageIO as oiio
+
+    from dem import raster_info
+
+    monkeypatch.delenv("SOURCE_DATE_EPOCH", raising=False)
+    again = simulate("small", tmp_path / "again", **TINY)
+    files = sorted(p.relative_to(small) for p in small.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
+    assert {"truth/shadow_fraction.tif", "truth/dem.tif", "quicklook.png"} <= {str(f) for f in files}
+    for rel in files:
+        a, b = (small / rel).read_bytes(), (again / rel).read_bytes()
+        if rel.name == "scene.json":
+            ma, mb = json.loads(a), json.loads(b)
+            assert set(ma.pop("effect_seconds")) == set(mb.pop("effect_seconds"))   # wall-clock timings
+            assert ma == mb
         else:
-            assert p.read_bytes() == q.read_bytes(), rel
+            assert a == b, rel
+    ds = load_dataset(small)
+    for rec in ds.images:
+        for path in (rec.image, rec.shadow_mask):
+            inp = oiio.ImageInput.open(str(path))
+            stamp = inp.spec().getattribute("DateTime")
+            inp.close()
+            assert stamp == rec.time.replace("-", ":").replace("T", " ").rstrip("Z"), path
+    for name in ("dem", "albedo", "shadow_fraction"):
+        assert raster_info(small / "truth" / f"{name}.tif")["tags"]["CREATED"] == "2024-01-01T00:00:00Z"
     other = simulate("small", tmp_path / "other", seed=1, **TINY)
     assert (other / "images" / "view_000.tif").read_bytes() != (small / "images" / "view_000.tif").read_bytes()
 
@@ -193,6 +256,10 @@ _EFFECT_FUNCS = {
 }
 
 
+# computed only for a declared effect, besides the function above that does its main work
+_EXTRA_TRAPS = {"cast_shadows": ("lunar_satnerf.scene.shadows", "shadow_fraction")}
+
+
 class _Computed(RuntimeError):
     pass
 
@@ -206,12 +273,17 @@ def booby_trapped(monkeypatch):
         def trap(*a, _e=effect, **k):
             raise _Computed(_e)
         monkeypatch.setattr(importlib.import_module(mod), name, trap)
+    for effect, (mod, name) in _EXTRA_TRAPS.items():
+        def trap(*a, _e=effect, **k):
+            raise _Computed(_e)
+        monkeypatch.setattr(importlib.import_module(mod), name, trap)
 
 
 def test_undeclared_effects_are_not_computed(tmp_path, booby_trapped):
     out = simulate("large", tmp_path / "none", views=2, size=16, effects="")
     ds = load_dataset(out)
     assert ds.effects == [] and ds.effect_seconds == {}
+    assert "shadow_fraction" not in ds.truth and not (out / "truth" / "shadow_fraction.tif").exists()
     assert ds.images[0].units == "I/F" and read_image(ds.images[0].image).dtype == np.float32
 
 

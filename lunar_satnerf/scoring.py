@@ -9,9 +9,10 @@ For a DEM on grid ``G``, the truth is sampled bilinearly at ``G``'s cell centres
 (:func:`dem.compare_dems`); the plane ``h = a e + b n + c`` is fitted by least squares to those
 truth samples over the local East/North coordinates of the cells, and its residuals are scored with
 the same statistics. Errors are also given in units of the images' ground sample distance, and,
-where the truth carries a map of cast shadows (``truth/shadow_fraction.tif``: the fraction of views
-in which a cell is in cast shadow), separately for cells lit in every view and cells shadowed in
-every view (the permanently shadowed floor of the ``polar`` preset).
+where the truth carries a shadow map (``truth/shadow_fraction.tif``: the fraction of views in which
+the sun is hidden at a cell, by cast or attached shadow), separately for cells lit in every view and
+cells shadowed in every view (the permanently shadowed floor of the ``polar`` preset; a group with
+fewer than three cells is reported as ``None``).
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class TruthScorer:
         nmad, le90, max`` in metres), ``gsd_m``, ``mae_gsd`` and ``nmad_gsd``, ``plane`` (the
         best-fit plane's statistics on the same cells), ``beats_plane`` (MAE below the plane's),
         and where a shadow map exists ``lit`` and ``shadowed`` (the same statistics on cells lit in
-        every view / in cast shadow in every view).
+        every view / in shadow in every view, or ``None``).
         """
         from dem import error_stats
 

@@ -95,7 +95,7 @@ class SurfaceOptions:
     albedo_features: int = _f(4, "channels of the albedo feature grid")
     albedo_hidden: int = _f(32, "width of the albedo MLP's hidden layer")
     coarsest_cells: int = _f(4, "cells per side of the coarsest level (at least; levels double)")
-    coarse_to_fine: float = _f(0.5, "share of the budget over which the finer levels switch on, one after another")
+    level_ramp: float = _f(0.5, "share of the budget over which the finer spline levels switch on, one after another")
     surface_samples: int = _f(8, "samples (sections) per ray in the band around the surface")
     band: float = _f(4.0, "half-width of the sampled band, in logistic widths 1/s of the S-density")
     width_start_gsd: float = _f(3.0, "logistic width 1/s of the S-density at the start, in GSD")
@@ -116,6 +116,8 @@ class SurfaceOptions:
     curvature_weight: float = _f(0.1, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)")
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)")
     albedo_init: float = _f(0.0, "initial albedo in normalised intensity units (0: estimated from the images)")
+    noise_weight_max: float = _f(100.0, "cap on the inverse-noise-variance weight of an image relative to the "
+                                        "noisiest one (1: all images weigh the same)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -195,8 +197,9 @@ class SurfaceField(FieldModel):
         self.anchors = list(anchors)
         self.anchor_info = dict(anchor_info or {})
         self.register_buffer("progress", torch.zeros((), dtype=torch.float64))
-        # per-image saturation level (normalised intensity); inf: none
+        # per-image saturation level (normalised intensity; inf: none) and loss weight
         self.register_buffer("saturation", torch.full((n,), math.inf), persistent=False)
+        self.register_buffer("image_weight", torch.ones(n), persistent=False)
         self._ambient_rasters: AmbientRaster | None = None
         self._ambient_step = -10 ** 9
         self._ambient_cache: dict = {}
@@ -210,7 +213,7 @@ class SurfaceField(FieldModel):
         """Apply the schedules at training progress ``p`` in [0, 1]."""
         p = min(max(float(p), 0.0), 1.0)
         self.progress.fill_(p)
-        end = self.opts.coarse_to_fine
+        end = self.opts.level_ramp
         self.height.set_level_weights(coarse_to_fine_weights(self.height.n_levels, p, 0.0, end))
         self.albedo_net.set_level_weights(coarse_to_fine_weights(len(self.albedo_net.pyramid.resolutions), p, 0.0, end))
 
@@ -220,7 +223,7 @@ class SurfaceField(FieldModel):
 
     def _schedule(self) -> float:
         """Fraction of the annealing done (1 after the coarse-to-fine span)."""
-        return min(float(self.progress) / max(self.opts.coarse_to_fine, 1e-9), 1.0)
+        return min(float(self.progress) / max(self.opts.level_ramp, 1e-9), 1.0)
 
     def sharpness(self) -> torch.Tensor:
         """S-density sharpness ``s`` (1 / normalised units)."""
@@ -296,12 +299,17 @@ class SurfaceField(FieldModel):
         return sun_visibility(h_p, h_q, dq, sun, self.sun_radius())
 
     def _radiance(self, aev, xy, hs, sun, view, vis, amb, image):
+        """Radiance and albedo; ``amb`` holds irradiance vectors ``G`` (``(..., 3)``) or None.
+
+        The scattered light received is ``max(n . G, 0)`` with the differentiable normal ``n``,
+        so light from the terrain carries shape information where the Sun never shines.
+        """
         albedo = self._albedo(aev, xy)
         normal = surface_normal(hs.hx, hs.hy)
         refl = direct_reflectance(normal, sun, view, self.reflectance)
         light = refl * vis
         if amb is not None:
-            light = light + amb
+            light = light + torch.clamp((normal * amb).sum(-1), min=0.0)
         rad = albedo * light
         if self.use_exposure:
             g = self.log_gain - self.log_gain.mean()
@@ -347,10 +355,11 @@ class SurfaceField(FieldModel):
         amb = None if shadow_free else self._ambient_for(rays.image, sun, p_star, hev=hev, aev=aev, raster=raster)
         n = t.shape[1]
         rad, alb = self._radiance(aev, pts[..., :2], hs, sun[:, None, :], -d[:, None, :], vis[:, None],
-                                  None if amb is None else amb[:, None], rays.image[:, None])
+                                  None if amb is None else amb[:, None, :], rays.image[:, None])
         channels = {"radiance": rad, "albedo": alb, "visibility": vis[:, None].expand(-1, n)}
         if amb is not None:
-            channels["ambient"] = amb[:, None].expand(-1, n)
+            normal = surface_normal(hs.hx, hs.hy)
+            channels["ambient"] = torch.clamp((normal * amb[:, None, :]).sum(-1), min=0.0).detach()
         comp = composite(sigma, edges, t, channels, opaque_floor=True)
         comp.samples["image"] = rays.image
         return comp
@@ -358,7 +367,7 @@ class SurfaceField(FieldModel):
     # ---- scattered light ------------------------------------------------------------------
     @torch.no_grad()
     def ambient_rasters(self, suns: torch.Tensor, hev=None, aev=None, raster=None) -> torch.Tensor:
-        """One-bounce rasters ``R(1, 1, 0) E`` ``(J, c + 1, c + 1)`` for suns ``(J, 3)`` (normalised frame).
+        """One-bounce irradiance vectors ``R(1, 1, 0) G`` ``(J, c + 1, c + 1, 3)`` for suns ``(J, 3)``.
 
         The patches are the nodes of a ``c x c`` raster (``ambient_cells``) over the height
         field's rectangle, with the current heights, normals, albedo and sun visibility
@@ -389,11 +398,12 @@ class SurfaceField(FieldModel):
         for sun in suns:
             sun = sun.to(xy.dtype)
             vis = self._visibility(hev, raster, xy, sun.expand(xy.shape[0], 3), False)
-            out.append(r110 * one_bounce_irradiance(geom, albedo, normal, sun, vis, self.reflectance))
-        return torch.stack(out).view(len(suns), c + 1, c + 1)
+            out.append(r110 * one_bounce_irradiance(geom, albedo, normal, sun, vis, self.reflectance, vector=True))
+        return torch.stack(out).view(len(suns), c + 1, c + 1, 3)
 
     def _ambient_for(self, image, sun, xy, hev=None, aev=None, raster=None):
-        """``E / F`` at ``xy`` for each ray's image (training) or sun (rendering), or None."""
+        """Irradiance vectors ``(..., 3)`` at ``xy`` for each ray's image (training) or sun
+        (rendering), or None without scattered light."""
         if not self.use_ambient:
             return None
         suns_img = self.scene.sun.to(sun.dtype)
@@ -419,15 +429,19 @@ class SurfaceField(FieldModel):
         idx = inverse.reshape(-1)
         if idx.numel() != flat_xy.shape[0]:
             idx = idx.expand(flat_xy.shape[0])
-        return amb(idx, flat_xy).reshape(xy.shape[:-1])
+        return amb(idx, flat_xy).reshape(*xy.shape[:-1], 3)
 
     # ---- losses ---------------------------------------------------------------------------
     def photometric_loss(self, result, target: torch.Tensor):
-        """Mean squared error, one-sided where the pixel is saturated.
+        """Noise-weighted squared error, one-sided where the pixel is saturated.
 
-        A saturated pixel (at its image's :attr:`saturation` level) says only that the scene is
-        at least that bright there: its residual counts only where the rendering is darker.
-        Long (ShadowCam-like) exposures of polar scenes saturate on sunlit ground.
+        ``loss = mean_r w_j(r) (I_r - I_obs,r)^2`` with ``w_j`` the image's inverse noise
+        variance relative to the noisiest image (:attr:`image_weight`, which weighs 1; capped at
+        ``noise_weight_max``): a long exposure, whose I/F per DN is small, weighs more, which
+        lets the faint scattered light of its shadows count. A saturated pixel (at its image's
+        :attr:`saturation` level) says only that the scene is at least that bright: its residual
+        counts only where the rendering is darker (long exposures saturate on sunlit ground).
+        The reported ``mse`` is unweighted (for PSNR).
         """
         pred = result.channels["radiance"]
         resid = pred - target
@@ -435,8 +449,10 @@ class SurfaceField(FieldModel):
         if image is not None and bool(torch.isfinite(self.saturation).any()):
             over = target >= self.saturation[image] * (1.0 - 1e-6)
             resid = torch.where(over, torch.clamp(resid, max=0.0), resid)
-        mse = torch.mean(resid * resid)
-        return mse, {"mse": mse.detach()}
+        sq = resid * resid
+        mse = torch.mean(sq)
+        loss = mse if image is None else torch.mean(sq * self.image_weight[image])
+        return loss, {"mse": mse.detach()}
 
     def auxiliary_losses(self, ctx: LossContext) -> dict:
         """Anchor losses (``anchor_lola``, ``anchor_tiepoints``) and the curvature prior."""
@@ -566,9 +582,10 @@ def _check_options(o: SurfaceOptions) -> None:
             raise ConfigError(f"surface option {name!r} must be >= 1, got {getattr(o, name)}")
     if o.sun_widen < 1:
         raise ConfigError(f"surface option 'sun_widen' must be >= 1, got {o.sun_widen}")
-    if not 0 < o.coarse_to_fine <= 1:
-        raise ConfigError(f"surface option 'coarse_to_fine' must lie in (0, 1], got {o.coarse_to_fine}")
-    for name in ("lola_weight", "tiepoint_weight", "curvature_weight", "anchor_gsd_floor", "albedo_init"):
+    if not 0 < o.level_ramp <= 1:
+        raise ConfigError(f"surface option 'level_ramp' must lie in (0, 1], got {o.level_ramp}")
+    for name in ("lola_weight", "tiepoint_weight", "curvature_weight", "anchor_gsd_floor", "albedo_init",
+                 "noise_weight_max"):
         if getattr(o, name) < 0:
             raise ConfigError(f"surface option {name!r} must be >= 0, got {getattr(o, name)}")
 
@@ -647,6 +664,41 @@ def _saturation_levels(dataset, scene: SceneInfo) -> np.ndarray:
     return out
 
 
+def _noise_weights(dataset, scene: SceneInfo, cap: float) -> np.ndarray:
+    """Per image, inverse noise variance relative to the noisiest training image, in ``[1, cap]``.
+
+    The noise of an image is estimated with Immerkaer's (1996) operator: the image convolved
+    with the mask ``[[1, -2, 1], [-2, 4, -2], [1, -2, 1]]`` (which cancels planar shading) has a
+    standard deviation of ``6 sigma`` for white noise; its robust spread
+    ``1.4826 MAD / 6`` is taken over the darker (not saturated) half of the image, where texture
+    is weakest and a long exposure's low noise floor shows. An image without such pixels (all
+    black) gets weight 1.
+    """
+    from scipy import ndimage
+
+    mask = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
+    sig = np.full(scene.n_images, np.nan)
+    for i in scene.train_images:
+        img = dataset.load_image(i)
+        ok = np.isfinite(img) & (img < np.nanmax(img))
+        if ok.sum() < 100:
+            continue
+        dark = ok & (img <= np.nanpercentile(img[ok], 50))
+        dark = ndimage.binary_erosion(dark, np.ones((3, 3), bool))
+        conv = ndimage.convolve(np.nan_to_num(img), mask, mode="nearest")[dark]
+        if conv.size < 50:
+            continue
+        s = 1.4826 * np.median(np.abs(conv - np.median(conv))) / 6.0
+        if s > 0:
+            sig[i] = s
+    w = np.ones(scene.n_images)
+    good = np.isfinite(sig)
+    if good.any():
+        ref = np.max(sig[good])
+        w[good] = (ref / sig[good]) ** 2
+    return np.clip(w, 1.0, cap)
+
+
 def _estimate_albedo(dataset, scene: SceneInfo, reflectance: str) -> float:
     """Median over training images of ``median(I) / R_flat`` in normalised intensity units."""
     from ..photometry import photometric_angles, reflectance as refl_fn
@@ -702,6 +754,8 @@ def build_surface(config, scene: SceneInfo, anchors=None) -> SurfaceField:
     a0 = opts.albedo_init if opts.albedo_init > 0 else _estimate_albedo(ds, scene, refl)
     model = SurfaceField(config, scene, gsd_m=float(ds.gsd_m), anchors=built, albedo_init=a0, anchor_info=info)
     model.saturation.copy_(torch.as_tensor(_saturation_levels(ds, scene), dtype=torch.float32))
+    model.image_weight.copy_(torch.as_tensor(_noise_weights(ds, scene, max(opts.noise_weight_max, 1.0)),
+                                             dtype=torch.float32))
     # the datum: LOLA's median height where present, else the tie points', else the slab's middle
     for kind in ("lola", "tiepoints"):
         anc = next((a for a in built if a.kind == kind), None)

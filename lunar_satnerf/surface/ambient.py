@@ -108,32 +108,46 @@ def patch_geometry(points: torch.Tensor, normals: torch.Tensor, area: torch.Tens
 
 @torch.no_grad()
 def one_bounce_irradiance(geom: PatchGeometry, albedo: torch.Tensor, normals: torch.Tensor, sun: torch.Tensor,
-                          visibility: torch.Tensor, model: str = "lunar-lambert", **params) -> torch.Tensor:
-    """Scattered irradiance ``E`` ``(M,)`` (solar-irradiance units) on every patch for one sun.
+                          visibility: torch.Tensor, model: str = "lunar-lambert", vector: bool = False,
+                          **params) -> torch.Tensor:
+    """Scattered irradiance on every patch for one sun (solar-irradiance units).
 
     ``albedo`` ``(M,)`` physical (normal) albedo, ``sun`` ``(3,)`` unit vector toward the Sun,
     ``visibility`` ``(M,)`` the solar-disc fraction at each patch.
+
+    Returns ``E`` ``(M,)``, or with ``vector`` the irradiance vectors ``G`` ``(M, 3)``:
+    ``G_i = sum_j F_ij / cos t_i * L_j * w_ij`` with ``w_ij`` the unit vector from ``i`` toward
+    ``j``, so that a surface element of normal ``n`` at ``i`` receives ``max(n . G_i, 0)``
+    (exact for the patch's own normal; to first order for a tilted one). That lets the
+    renderer differentiate the scattered light with respect to the local normal.
     """
     mu0 = (normals * sun).sum(-1)
     src = albedo * torch.clamp(mu0, min=0.0) * visibility
     lit = torch.nonzero(src > 0).flatten()
     if lit.numel() == 0:
-        return torch.zeros_like(albedo)
+        return torch.zeros_like(normals) if vector else torch.zeros_like(albedo)
     cos_a = (geom.unit[:, lit, :] * sun).sum(-1)  # (M, L): sun vs direction source -> receiver
     alpha = torch.rad2deg(torch.arccos(torch.clamp(cos_a, -1.0, 1.0)))
     cos_src = geom.cos_src[:, lit]
     r = photometry.reflectance(model, mu0[lit].expand_as(cos_src), cos_src, alpha, **params)
     w = (albedo * visibility)[lit]
-    return (geom.form[:, lit] * r * w[None, :]).sum(-1)
+    contrib = geom.form[:, lit] * r * w[None, :]  # (M, L)
+    if not vector:
+        return contrib.sum(-1)
+    to_src = -geom.unit[:, lit, :]
+    cos_rcv = (to_src * normals[:, None, :]).sum(-1)
+    k = torch.where(cos_rcv > 0, contrib / cos_rcv.clamp_min(1e-12), torch.zeros_like(contrib))
+    return (k[..., None] * to_src).sum(1)
 
 
 class AmbientRaster:
-    """Per-image ``E`` rasters over a rectangle, with bilinear lookups.
+    """Per-image scattered-light rasters over a rectangle, with bilinear lookups.
 
     Parameters
     ----------
     values:
-        ``(J, H, W)``: one raster per image (rows along y), already multiplied by ``R(1, 1, 0)``.
+        ``(J, H, W)`` scalar ``E`` or ``(J, H, W, C)`` vector ``G`` rasters, one per image
+        (rows along y), already multiplied by ``R(1, 1, 0)``.
     bounds:
         ``(x0, x1, y0, y1)`` of the node rectangle (normalised units).
     """
@@ -143,15 +157,17 @@ class AmbientRaster:
         self.bounds = tuple(float(b) for b in bounds)
 
     def __call__(self, image: torch.Tensor, xy: torch.Tensor) -> torch.Tensor:
-        """``E`` ``(B,)`` at points ``xy (B, 2)`` of images ``image (B,)`` (int)."""
+        """Values ``(B,)`` or ``(B, C)`` at points ``xy (B, 2)`` of images ``image (B,)`` (int)."""
         x0, x1, y0, y1 = self.bounds
-        _, h, w = self.values.shape
+        h, w = self.values.shape[1:3]
         gx = ((xy[:, 0] - x0) / (x1 - x0) * (w - 1)).clamp(0, w - 1)
         gy = ((xy[:, 1] - y0) / (y1 - y0) * (h - 1)).clamp(0, h - 1)
         ix = torch.clamp(gx.floor().long(), max=w - 2)
         iy = torch.clamp(gy.floor().long(), max=h - 2)
         tx = (gx - ix).to(self.values.dtype)
         ty = (gy - iy).to(self.values.dtype)
+        if self.values.ndim == 4:
+            tx, ty = tx[:, None], ty[:, None]
         v = self.values
         top = v[image, iy, ix] * (1 - tx) + v[image, iy, ix + 1] * tx
         bottom = v[image, iy + 1, ix] * (1 - tx) + v[image, iy + 1, ix + 1] * tx

@@ -196,19 +196,40 @@ def test_single_view_plus_lola(tmp_path):
 # ---- losses ---------------------------------------------------------------------------------
 
 
-def test_saturated_pixels_only_count_when_rendered_darker(trained):
+def test_saturated_pixels_only_count_when_rendered_darker_and_quiet_images_weigh_more(trained):
     m = trained.model
-    sat = m.saturation.clone()
+    sat, wts = m.saturation.clone(), m.image_weight.clone()
     try:
         m.saturation.fill_(0.5)
+        m.image_weight.copy_(torch.tensor([1.0, 3.0, 1.0, 1.0]))
         res = type("R", (), {})()
         res.channels = {"radiance": torch.tensor([0.7, 0.3, 0.2, 0.6])}
         res.samples = {"image": torch.tensor([0, 0, 1, 1])}
         loss, terms = m.photometric_loss(res, torch.tensor([0.5, 0.5, 0.1, 0.4]))
-        # saturated targets (0.5): 0.7 is fine (brighter), 0.3 counts; unsaturated count both ways
-        torch.testing.assert_close(loss, torch.tensor((0.0 + 0.04 + 0.01 + 0.04) / 4))
+        # saturated targets (0.5): 0.7 is fine (brighter), 0.3 counts; unsaturated count both ways;
+        # image 1 weighs 3; the reported mse is unweighted
+        torch.testing.assert_close(loss, torch.tensor((0.0 + 0.04 + 3 * 0.01 + 3 * 0.04) / 4))
+        torch.testing.assert_close(terms["mse"], torch.tensor((0.0 + 0.04 + 0.01 + 0.04) / 4))
     finally:
         m.saturation.copy_(sat)
+        m.image_weight.copy_(wts)
+
+
+def test_noise_weights_favour_the_quieter_exposure(tmp_path):
+    """A copy of a view with 4x less noise gets ~16x the weight of the noisy one."""
+    from lunar_satnerf.imageio import read_image, write_image
+    from lunar_satnerf.models.base import SceneInfo
+    from lunar_satnerf.models.surface import _noise_weights
+
+    root = make_dataset(tmp_path / "noise", size=48, views=2, shadows=False)
+    ds = load_dataset(root)
+    rng = np.random.default_rng(0)
+    for i, sigma in ((0, 8e-3), (1, 2e-3)):
+        img = read_image(ds.images[i].image).astype(np.float64)
+        write_image(ds.images[i].image, (img + rng.normal(0, sigma, img.shape)).astype(np.float32))
+    scene = SceneInfo(normalization=None, n_images=2, sun=torch.zeros(2, 3), train_images=(0, 1))
+    w = _noise_weights(load_dataset(root), scene, cap=100.0)
+    assert w[0] == 1.0 and 8.0 < w[1] < 24.0, w
 
 
 # ---- products -------------------------------------------------------------------------------

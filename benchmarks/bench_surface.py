@@ -1,0 +1,390 @@
+"""Benchmark of the ``surface`` model: DEM accuracy against training time, beside a density model.
+
+For each scene (the simulator's ``large`` and ``polar`` presets, and ``polar`` without secondary
+illumination) it trains, in the same run and on the same machine:
+
+* ``surface`` with its default anchors (tie points + LOLA), and without anchors (``anchors=()``);
+* the field issue's density model (``--density``, default S-NeRF with lunar-Lambert shading from
+  the density gradient's normal, the physically shaded option);
+
+and records after 30, 60, 120 and 300 s of training (callbacks are not timed) the DEM's error
+against the truth DEM on the field's default grid (``TrainedField.extract_dem()``, inside the
+scene's bounds): MAE, NMAD and bias, in metres and in GSD, beside the best-fit plane to the truth
+on the same cells (a DEM that does not beat the plane has learned no terrain). On ``polar`` the
+errors are split between the permanently shadowed floor (cells every view that sees them has in
+shadow, from the simulator's truth shadow masks) and the terrain some view sees sunlit. It also
+measures the relit novel view (the held-out view under its own sun, never trained on) as PSNR
+against its image, and writes error maps and the shadow-free ortho of ``polar``.
+
+Each configuration runs ``--repeats`` times with different seeds; tables give medians. Results
+go to ``docs/benchmarks/surface.md`` and PNG plots beside it.
+
+    .venv/bin/python benchmarks/bench_surface.py                     # full run (hours)
+    .venv/bin/python benchmarks/bench_surface.py --repeats 1 --seconds 30,60,120
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from dem import read_dem  # noqa: E402
+from dem.stats import error_stats  # noqa: E402
+from lunar_satnerf import train_field  # noqa: E402
+from lunar_satnerf.dataset import load_dataset  # noqa: E402
+from lunar_satnerf.imageio import read_image  # noqa: E402
+
+DOCS = ROOT / "docs" / "benchmarks"
+
+#: scene name -> (preset, simulator overrides)
+SCENES = {
+    "large": ("large", {}),
+    "polar": ("polar", {}),
+    "polar-nosec": ("polar", {"effects": ["cast_shadows", "sensor_noise"]}),
+}
+
+
+def simulate_scene(name: str, cache: Path) -> Path:
+    """The scene's dataset directory (simulated once into ``cache``)."""
+    from lunar_satnerf.scene import simulate
+
+    out = cache / name
+    if (out / "scene.json").is_file():
+        return out
+    preset, over = SCENES[name]
+    t0 = time.perf_counter()
+    simulate(preset, out, overwrite=True, **over)
+    print(f"simulated {name} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# truth on the product grid
+
+
+class Truth:
+    """The truth DEM and region masks on a field's default grid."""
+
+    def __init__(self, ds_dir: Path, grid, norm):
+        ds = load_dataset(ds_dir)
+        self.ds = ds
+        self.grid = grid
+        truth = read_dem(ds.truth["dem"])
+        lon, lat = grid.lonlat()
+        self.lon, self.lat = lon, lat
+        self.heights = truth.sample(lon, lat)
+        enu = norm.frame.lonlat_to_local(lon, lat, np.nan_to_num(self.heights))
+        e0, e1, n0, n1 = ds.local_bounds()
+        self.inside = (np.isfinite(self.heights) & (enu[..., 0] >= e0) & (enu[..., 0] <= e1)
+                       & (enu[..., 1] >= n0) & (enu[..., 1] <= n1))
+        a = np.c_[enu[..., 0][self.inside], enu[..., 1][self.inside], np.ones(int(self.inside.sum()))]
+        coef, *_ = np.linalg.lstsq(a, self.heights[self.inside], rcond=None)
+        self.plane = np.full(lon.shape, np.nan)
+        self.plane[self.inside] = a @ coef
+        self.psr, self.sunlit = self._shadow_regions(ds)
+
+    def _shadow_regions(self, ds):
+        """Cells in shadow in every view that sees them (PSR floor) / sunlit in at least one."""
+        from cameras import lonlat_to_xyz
+
+        xyz = lonlat_to_xyz(self.lon, self.lat, np.nan_to_num(self.heights), ds.body)
+        seen = np.zeros(self.lon.shape, dtype=int)
+        lit = np.zeros(self.lon.shape, dtype=bool)
+        masks = ds.truth.get("shadow_masks", [])
+        if not masks:
+            return np.zeros(self.lon.shape, bool), self.inside.copy()
+        for i, mpath in enumerate(masks):
+            cam = ds.load_camera(i)
+            mask = read_image(mpath)
+            pix = cam.project(xyz)
+            with np.errstate(invalid="ignore"):
+                ok = np.isfinite(pix).all(-1) & (pix[..., 0] >= 0) & (pix[..., 0] < cam.width) & \
+                    (pix[..., 1] >= 0) & (pix[..., 1] < cam.height)
+            c = np.clip(np.nan_to_num(pix[..., 0]).astype(int), 0, cam.width - 1)
+            r = np.clip(np.nan_to_num(pix[..., 1]).astype(int), 0, cam.height - 1)
+            shadow = mask[r, c] > 0
+            seen += ok
+            lit |= ok & ~shadow
+        psr = self.inside & (seen >= 2) & ~lit
+        return psr, self.inside & lit
+
+    def errors(self, dem_heights: np.ndarray) -> dict:
+        e = dem_heights - self.heights
+        gsd = self.ds.gsd_m
+        out = {}
+        for region, mask in (("all", self.inside), ("psr", self.psr), ("sunlit", self.sunlit)):
+            sel = mask & np.isfinite(e)
+            if sel.sum() < 10:
+                out[region] = {"mae": math.nan, "nmad": math.nan, "bias": math.nan, "n": int(sel.sum()),
+                               "mae_gsd": math.nan, "valid": float(sel.sum() / max(mask.sum(), 1))}
+                continue
+            s = error_stats(e[sel])
+            out[region] = {"mae": s["mae"], "nmad": s["nmad"], "bias": s["median"], "n": s["n"],
+                           "mae_gsd": s["mae"] / gsd, "valid": float(sel.sum() / mask.sum())}
+        p = error_stats((self.plane - self.heights)[self.inside])
+        out["plane_mae"] = p["mae"]
+        return out
+
+
+# ---------------------------------------------------------------------------------------------
+# one training run with checkpoints
+
+
+def relit_psnr(field_) -> float | None:
+    """PSNR (dB, peak = the field's intensity scale) of the held-out view rendered under its sun."""
+    ds = field_.dataset
+    test = ds.split_indices("test")
+    if not test:
+        return None
+    i = test[0]
+    out = field_.render_image(i)
+    img = ds.load_image(i)
+    ok = np.isfinite(out["radiance"]) & np.isfinite(img)
+    mse = float(np.mean((out["radiance"][ok] - img[ok]) ** 2))
+    return 10.0 * math.log10(field_.scene.intensity_scale ** 2 / max(mse, 1e-30))
+
+
+def run(ds_dir: Path, model: str, anchors, seconds: list[float], seed: int, overrides: dict, truths: dict) -> dict:
+    marks = sorted(seconds)
+    rows = []
+    state = {"next": 0}
+
+    def grade(field_, t):
+        key = str(ds_dir)
+        if key not in truths:
+            truths[key] = Truth(ds_dir, field_.default_grid(), field_.normalization)
+        truth = truths[key]
+        t0 = time.perf_counter()
+        dem = field_.extract_dem(truth.grid)
+        ev = truth.errors(dem.heights)
+        ev["seconds"] = t
+        ev["step"] = field_.step
+        ev["extract_s"] = time.perf_counter() - t0
+        rows.append(ev)
+        all_ = ev.get("all", {})
+        print(f"  {model:8s} anchors={'default' if anchors is None else (','.join(anchors) or 'none'):16s} seed={seed} "
+              f"t={t:5.0f}s step={field_.step:5d} MAE={all_.get('mae', float('nan')):.2f} m "
+              f"NMAD={all_.get('nmad', float('nan')):.2f} bias={all_.get('bias', float('nan')):+.2f} "
+              f"(plane {ev['plane_mae']:.2f})", flush=True)
+
+    def callback(rec, field_):
+        while state["next"] < len(marks) and rec["seconds"] >= marks[state["next"]] - 1e-9:
+            grade(field_, marks[state["next"]])
+            state["next"] += 1
+        return None
+
+    kw = dict(max_seconds=max(marks), seed=seed, progress=False, callback=callback, **overrides)
+    if anchors is not None:
+        kw["anchors"] = anchors
+    t0 = time.perf_counter()
+    f = train_field(ds_dir, model=model, **kw)
+    wall = time.perf_counter() - t0
+    while state["next"] < len(marks):
+        grade(f, marks[state["next"]])
+        state["next"] += 1
+    result = {"rows": rows, "wall_s": wall, "steps": f.step, "relit_psnr": relit_psnr(f)}
+    if model == "surface":
+        result["anchor_report"] = f.model.anchor_report
+    result["field"] = f
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# reporting
+
+
+def median_rows(results: list[dict]) -> list[dict]:
+    """Element-wise medians over repeats of the checkpoint rows."""
+    out = []
+    for k in range(len(results[0]["rows"])):
+        rows = [r["rows"][k] for r in results if k < len(r["rows"])]
+        m = {"seconds": rows[0]["seconds"], "step": float(np.median([r["step"] for r in rows])),
+             "plane_mae": rows[0]["plane_mae"]}
+        for region in ("all", "psr", "sunlit"):
+            vals = [r[region] for r in rows if region in r]
+            if vals:
+                m[region] = {key: float(np.median([v[key] for v in vals])) for key in vals[0]}
+        out.append(m)
+    return out
+
+
+def fmt(v, nd=2):
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def plot_accuracy(all_results: dict, path: Path, gsd: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = list(all_results)
+    fig, axes = plt.subplots(1, len(scenes), figsize=(5.2 * len(scenes), 4.2), squeeze=False)
+    for ax, scene in zip(axes[0], scenes):
+        plane = None
+        for label, results in all_results[scene].items():
+            rows = median_rows(results)
+            t = [r["seconds"] for r in rows]
+            ax.plot(t, [r["all"]["mae"] / gsd[scene] for r in rows], marker="o", label=label)
+            plane = rows[0]["plane_mae"] / gsd[scene]
+        if plane is not None:
+            ax.axhline(plane, color="k", ls="--", lw=1, label="best-fit plane")
+        ax.axhspan(0.2, 0.4, color="0.85", zorder=0, label="stereo bound 0.2-0.4 GSD")
+        ax.axhline(0.5, color="tab:red", ls=":", lw=1, label="goal 0.5 GSD")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("training time (s)")
+        ax.set_ylabel("DEM MAE (GSD)")
+        ax.set_title(scene)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_polar(field_, truth: Truth, path: Path) -> None:
+    """Error map, PSR outline, an input image and the shadow-free ortho of a polar field."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    prods = field_.ortho_products(truth.grid)
+    err = np.where(truth.inside, prods.height - truth.heights, np.nan)
+    ds = truth.ds
+    img = ds.load_image(ds.split_indices("train")[0])
+    fig, ax = plt.subplots(1, 3, figsize=(16, 5))
+    im = ax[0].imshow(err, cmap="RdBu_r", vmin=-15, vmax=15)
+    ax[0].contour(truth.psr.astype(float), levels=[0.5], colors="k", linewidths=0.8)
+    plt.colorbar(im, ax=ax[0], label="DEM - truth (m)")
+    ax[0].set_title("surface + anchors: error (PSR outlined)")
+    ax[1].imshow(img, cmap="gray", vmin=0, vmax=np.nanpercentile(img, 99.5))
+    ax[1].set_title("an input image (the floor is dark)")
+    sf = np.where(truth.inside, prods.shadowfree, np.nan)
+    ax[2].imshow(sf, cmap="gray", vmin=0, vmax=np.nanpercentile(sf, 99.5))
+    ax[2].contour(truth.psr.astype(float), levels=[0.5], colors="tab:orange", linewidths=0.8)
+    ax[2].set_title("shadow-free ortho (sun visibility 1)")
+    for a in ax:
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_markdown(all_results: dict, args, gsd: dict, path: Path, extras: dict) -> None:
+    lines = ["# The surface model: DEM accuracy against training time", "",
+             f"Generated by `benchmarks/bench_surface.py {' '.join(sys.argv[1:])}` on "
+             f"{time.strftime('%Y-%m-%d %H:%M')} ({platform.processor() or platform.machine()}, "
+             f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads, "
+             f"load average at start {extras['load']:.1f}). Medians of {args.repeats} run(s) with seeds "
+             f"0..{args.repeats - 1}; every model of a scene trained in the same run on the same machine.", "",
+             "DEM errors are `TrainedField.extract_dem()` (the field's default grid, 3 GSD posting) minus the "
+             "simulator's truth DEM, inside the scene's bounds. `plane` is the best-fit plane to the truth on "
+             "the same cells; the physical bound of stereo is about 0.2-0.4 GSD. `surface` is the height "
+             "field with explicit lunar illumination (default anchors: tie points + LOLA); `surface, no "
+             "anchors` turns anchoring off; the density model is the field issue's "
+             f"`{args.density}`.", ""]
+    for scene, per_model in all_results.items():
+        g = gsd[scene]
+        lines += [f"## {scene} (GSD {g:.2f} m)", "",
+                  "| model | t (s) | steps | MAE (m) | MAE (GSD) | NMAD (m) | bias (m) | plane MAE (m) |"
+                  + (" PSR floor MAE (m) | sunlit MAE (m) |" if scene.startswith("polar") else ""),
+                  "|---|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if scene.startswith("polar") else "")]
+        for label, results in per_model.items():
+            for r in median_rows(results):
+                a = r.get("all", {})
+                row = (f"| {label} | {r['seconds']:.0f} | {r['step']:.0f} | {fmt(a.get('mae'))} | "
+                       f"{fmt(a.get('mae_gsd'))} | {fmt(a.get('nmad'))} | {fmt(a.get('bias'))} | "
+                       f"{fmt(r['plane_mae'])} |")
+                if scene.startswith("polar"):
+                    row += f" {fmt(r.get('psr', {}).get('mae'))} | {fmt(r.get('sunlit', {}).get('mae'))} |"
+                lines.append(row)
+        lines.append("")
+        psnr = {label: [res["relit_psnr"] for res in results if res["relit_psnr"] is not None]
+                for label, results in per_model.items()}
+        lines.append("Held-out view relit with its own (never trained) sun, PSNR against its image: "
+                     + "; ".join(f"{k} {np.median(v):.1f} dB" for k, v in psnr.items() if v) + ".")
+        rep = [res.get("anchor_report") for res in per_model.get("surface", []) if res.get("anchor_report")]
+        if rep:
+            lines += ["", "Anchors (first surface run): " + "; ".join(
+                f"{k}: " + (f"{v.get('kept')} points, residual median {v['residual_now']['median_m']:+.3f} m, "
+                            f"NMAD {v['residual_now']['nmad_m']:.3f} m"
+                            if v.get("used") else f"not used ({v.get('reason')})")
+                for k, v in rep[0].items()) + "."]
+        lines.append("")
+    lines += ["![DEM MAE against training time](surface_accuracy.png)", ""]
+    if (path.parent / "surface_polar.png").exists():
+        lines += ["![polar: error map, an input image, the shadow-free ortho](surface_polar.png)", ""]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scenes", default="large,polar,polar-nosec")
+    p.add_argument("--seconds", default="30,60,120,300", help="checkpoints, training seconds")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--density", default="snerf:shading=lunar-lambert",
+                   help="the density model beside it: name[:option=value,...]")
+    p.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
+    p.add_argument("--cache", default=str(ROOT / "bench_out" / "surface"), help="simulated scenes and raw results")
+    p.add_argument("--out", default=str(DOCS / "surface.md"))
+    args = p.parse_args(argv)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    seconds = [float(s) for s in args.seconds.split(",")]
+    cache = Path(args.cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    dname, _, dopts = args.density.partition(":")
+    doverrides = {}
+    for kv in filter(None, dopts.split(",")):
+        k, _, v = kv.partition("=")
+        doverrides[k] = json.loads(v) if v[:1] in "0123456789-[{tf" and v not in ("true", "false") else v
+    configs = [("surface", "surface", None, {}), ("surface, no anchors", "surface", (), {}),
+               (f"{dname} (density)", dname, None, doverrides)]
+    extras = {"load": os.getloadavg()[0]}
+    all_results, gsd = {}, {}
+    polar_field = None
+    for scene in args.scenes.split(","):
+        ds_dir = simulate_scene(scene, cache)
+        gsd[scene] = load_dataset(ds_dir).gsd_m
+        truths: dict = {}
+        per_model: dict = {}
+        print(f"== {scene}", flush=True)
+        for rep in range(args.repeats):
+            for label, model, anchors, over in configs:
+                res = run(ds_dir, model, anchors, seconds, rep, over, truths)
+                f = res.pop("field")
+                if scene == "polar" and label == "surface" and rep == 0:
+                    polar_field = (f, next(iter(truths.values())))
+                per_model.setdefault(label, []).append(res)
+        all_results[scene] = per_model
+        (cache / "results.json").write_text(json.dumps(
+            {s: {k: [{kk: vv for kk, vv in r.items()} for r in v] for k, v in m.items()} for s, m in all_results.items()},
+            default=str, indent=1))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    plot_accuracy(all_results, out.parent / "surface_accuracy.png", gsd)
+    if polar_field is not None:
+        plot_polar(*polar_field, out.parent / "surface_polar.png")
+    write_markdown(all_results, args, gsd, out, extras)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -23,6 +23,10 @@ class OutputError(SatNerfError):
     """Outputs cannot be written (an existing directory, no permission, a full disk)."""
 
 
+class AdjustmentError(SatNerfError):
+    """Dataset-level bundle adjustment cannot run: bad options, no tie points, clashing outputs."""
+
+
 class BuildInterrupted(KeyboardInterrupt):
     """A build stopped by the user (Ctrl-C) after its checkpoint was saved; outputs were not written."""
 

@@ -13,8 +13,8 @@ from cameras.frames import LocalFrame
 from cameras.pinhole import PinholeCamera
 from cameras.rotations import axis_angle_to_matrix
 from cameras.triangulation import intersect_surface
-from cli.bundle_adjust import adjusted_path
 from cli.main import main
+from lunar_satnerf.adjust import adjusted_path
 
 SITE = (10.0, 20.0)
 HALF, CELL = 4000.0, 8.0

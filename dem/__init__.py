@@ -38,6 +38,7 @@ _EXPORTS = {
     "read_raster": "raster",
     "RasterWriter": "raster",
     "raster_info": "raster",
+    "created_time": "raster",
     "hillshade": "hillshade",
     # statistics and alignment
     "error_stats": "stats",

@@ -14,11 +14,19 @@ _EXPORTS = {
     "DatasetError": "errors",
     "SceneSpecError": "errors",
     "ConfigError": "errors",
+    "OutputError": "errors",
+    "AdjustmentError": "errors",
+    "BuildInterrupted": "errors",
     "Dataset": "dataset",
     "load_dataset": "dataset",
     "train_field": "train",
     "TrainedField": "train",
     "load_field": "train",
+    "build": "pipeline",
+    "BuildOptions": "pipeline",
+    "adjust_dataset": "adjust",
+    "AdjustOptions": "adjust",
+    "TruthScorer": "scoring",
 }
 
 __all__ = sorted(_EXPORTS) + ["__version__"]

@@ -12,14 +12,19 @@ follows a schedule and can grow further by learning, composited by the field iss
 first crossing of the surface (the height field says where that is), not a hundred across
 the slab. Normals are exact, from the spline's derivatives.
 
-**Illumination.** ``I = g_j A [R(mu0, mu, alpha) V + E_j / F] + o_j``
+**Illumination.** ``I = g_j A [R(mu0, mu, alpha) V + max(n . G_j, 0)] + o_j``
 (:mod:`lunar_satnerf.surface.shading`): albedo ``A`` (a B-spline feature grid and a tiny MLP),
 the reflectance ``R`` of :mod:`lunar_satnerf.photometry` (the dataset's declared model, else
-lunar-Lambert) at the angles of the normal, the image's known sun and the ray; ``V`` the
+lunar-Lambert) at the angles of the normal ``n``, the image's known sun and the ray; ``V`` the
 visible fraction of the finite solar disc from marching the height field toward the Sun
-(:mod:`lunar_satnerf.surface.visibility`); ``E_j / F`` the light scattered by the sunlit
-terrain, and ``g_j``, ``o_j`` an optional per-image gain and offset (exposure). There is no
-sun-conditioned free shading head.
+(:mod:`lunar_satnerf.surface.visibility`); ``G_j`` the irradiance vector of the light scattered
+by the sunlit terrain (times ``R(1, 1, 0)``), so that the scattered light a surface element
+receives depends on its own (differentiable) normal; ``g_j``, ``o_j`` an optional per-image
+gain and offset (exposure). There is no sun-conditioned free shading head.
+
+**Data term.** Squared error weighted per image by its inverse noise variance (relative to the
+noisiest image, capped): a long exposure, whose shadows hold the faint scattered light, counts
+accordingly; saturated pixels count only where the rendering is darker than they are.
 
 **Ambient choice: one bounce from the height field** (:mod:`lunar_satnerf.surface.ambient`),
 not a learned low-frequency field. On the airless Moon scattered light is sunlight reflected by
@@ -116,7 +121,7 @@ class SurfaceOptions:
     curvature_weight: float = _f(0.1, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)")
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)")
     albedo_init: float = _f(0.0, "initial albedo in normalised intensity units (0: estimated from the images)")
-    noise_weight_max: float = _f(100.0, "cap on the inverse-noise-variance weight of an image relative to the "
+    noise_weight_max: float = _f(3.0, "cap on the inverse-noise-variance weight of an image relative to the "
                                         "noisiest one (1: all images weigh the same)")
 
 
@@ -215,7 +220,7 @@ class SurfaceField(FieldModel):
         self.progress.fill_(p)
         end = self.opts.level_ramp
         self.height.set_level_weights(coarse_to_fine_weights(self.height.n_levels, p, 0.0, end))
-        self.albedo_net.set_level_weights(coarse_to_fine_weights(len(self.albedo_net.pyramid.resolutions), p, 0.0, end))
+        self.albedo_net.set_level_weights(coarse_to_fine_weights(len(self.albedo_net.resolutions), p, 0.0, end))
 
     def on_step(self, step: int, total) -> None:
         self._step = int(step)
@@ -552,15 +557,15 @@ class SurfaceField(FieldModel):
     # ---- loading --------------------------------------------------------------------------
     def _resize_on_load(self, state_dict, prefix, *args, **kwargs):
         """Rebuild the pyramids to the saved shapes (a saved field's GSD is not in its SceneInfo)."""
-        for attr, key in (("height", "height.pyramid.levels"), ("albedo_net", "albedo_net.pyramid.levels")):
+        for attr, key, extra in (("height", "height.pyramid.levels", 3), ("albedo_net", "albedo_net.levels", 1)):
             shapes = []
             i = 0
             while f"{prefix}{key}.{i}" in state_dict:
-                shapes.append(int(state_dict[f"{prefix}{key}.{i}"].shape[-1]) - 3)
+                shapes.append(int(state_dict[f"{prefix}{key}.{i}"].shape[-1]) - extra)
                 i += 1
             if not shapes:
                 continue
-            current = getattr(self, attr).pyramid.resolutions
+            current = getattr(self, attr).resolutions
             if shapes != list(current):
                 if attr == "height":
                     self.height = HeightField(self.bounds, shapes, h0=float(self.height.h0.detach()))

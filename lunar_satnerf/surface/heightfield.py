@@ -75,20 +75,70 @@ def bspline_weights(t: torch.Tensor, order: int = 0) -> torch.Tensor:
     raise ConfigError(f"bspline_weights: order must be 0, 1 or 2, got {order!r}")
 
 
-def _subdivide_last(c: torch.Tensor) -> torch.Tensor:
-    """Knot insertion along the last axis: ``r + 3`` control points -> ``2 r + 3``."""
-    even = 0.5 * (c[..., :-1] + c[..., 1:])  # r + 2
-    odd = (c[..., :-2] + 6.0 * c[..., 1:-1] + c[..., 2:]) / 8.0  # r + 1
+def _refine_last(c: torch.Tensor) -> torch.Tensor:
+    """Knot insertion along the last axis: ``n = r + 3`` control points -> ``2n - 3``."""
     n = c.shape[-1]
-    out = torch.stack([even[..., :-1], odd], dim=-1).flatten(-2)  # 2 (r + 1)
-    return torch.cat([out, even[..., -1:]], dim=-1)[..., : 2 * n - 3]
+    out = c.new_empty(*c.shape[:-1], 2 * n - 3)
+    out[..., 0::2] = 0.5 * (c[..., :-1] + c[..., 1:])
+    out[..., 1::2] = 0.125 * (c[..., :-2] + 6.0 * c[..., 1:-1] + c[..., 2:])
+    return out
+
+
+def _refine_last_adjoint(g: torch.Tensor) -> torch.Tensor:
+    """The transpose of :func:`_refine_last`: ``2n - 3`` gradients -> ``n``."""
+    n = (g.shape[-1] + 3) // 2
+    ge, go = g[..., 0::2], g[..., 1::2]
+    out = g.new_zeros(*g.shape[:-1], n)
+    out[..., :-1] += 0.5 * ge
+    out[..., 1:] += 0.5 * ge
+    out[..., :-2] += 0.125 * go
+    out[..., 1:-1] += 0.75 * go
+    out[..., 2:] += 0.125 * go
+    return out
+
+
+def _knot_last(c: torch.Tensor) -> torch.Tensor:
+    """Knot averages ``(c_k + 4 c_{k+1} + c_{k+2}) / 6`` along the last axis: ``n -> n - 2``."""
+    return (c[..., :-2] + 4.0 * c[..., 1:-1] + c[..., 2:]) / 6.0
+
+
+def _knot_last_adjoint(g: torch.Tensor) -> torch.Tensor:
+    n = g.shape[-1] + 2
+    out = g.new_zeros(*g.shape[:-1], n)
+    out[..., :-2] += g / 6.0
+    out[..., 1:-1] += g * (4.0 / 6.0)
+    out[..., 2:] += g / 6.0
+    return out
+
+
+class _Separable(torch.autograd.Function):
+    """A separable linear map applied along the last two axes, with its exact adjoint.
+
+    Written as one autograd node so that its backward does not allocate a zero-filled
+    gradient per slice (what autograd does for sliced arithmetic on large grids).
+    """
+
+    @staticmethod
+    def forward(ctx, c, forward_fn, adjoint_fn):
+        ctx.adjoint_fn = adjoint_fn
+        y = forward_fn(c)
+        return forward_fn(y.transpose(-1, -2)).transpose(-1, -2).contiguous()
+
+    @staticmethod
+    def backward(ctx, g):
+        adj = ctx.adjoint_fn
+        x = adj(g.transpose(-1, -2)).transpose(-1, -2)
+        return adj(x), None, None
 
 
 def subdivide(c: torch.Tensor) -> torch.Tensor:
     """Control points ``(..., r + 3, r + 3)`` of a cubic B-spline of ``r x r`` cells -> the
-    ``(..., 2r + 3, 2r + 3)`` control points of the same surface on ``2r x 2r`` cells (exact)."""
-    c = _subdivide_last(c)
-    return _subdivide_last(c.transpose(-1, -2)).transpose(-1, -2)
+    ``(..., 2r + 3, 2r + 3)`` control points of the same surface on ``2r x 2r`` cells (exact).
+
+    Knot insertion (Lane-Riesenfeld) along each axis: new point ``2i`` is
+    ``(c_i + c_{i+1}) / 2`` and new point ``2i + 1`` is ``(c_i + 6 c_{i+1} + c_{i+2}) / 8``.
+    """
+    return _Separable.apply(c, _refine_last, _refine_last_adjoint)
 
 
 def knot_values(c: torch.Tensor) -> torch.Tensor:
@@ -96,8 +146,7 @@ def knot_values(c: torch.Tensor) -> torch.Tensor:
 
     At a knot the basis is ``(1, 4, 1) / 6`` along each axis.
     """
-    c = (c[..., :-2] + 4.0 * c[..., 1:-1] + c[..., 2:]) / 6.0
-    return (c[..., :-2, :] + 4.0 * c[..., 1:-1, :] + c[..., 2:, :]) / 6.0
+    return _Separable.apply(c, _knot_last, _knot_last_adjoint)
 
 
 def _locate(v: torch.Tensor, lo: float, hi: float, r: int):
@@ -385,16 +434,17 @@ class HeightField(nn.Module):
 
 
 class FeatureField(nn.Module):
-    """A multi-resolution B-spline feature pyramid read by a tiny MLP: ``out = MLP(f(x, y))``.
+    """A multi-resolution bilinear feature grid read by a tiny MLP: ``out = MLP(sum_l w_l f_l(x, y))``.
 
-    The levels are summed (collapsed to the finest, as for the height), sampled at the finest
-    knots and interpolated bilinearly (``grid_sample``: the albedo needs no smooth derivatives),
-    and fed to an MLP with softplus activations. Used for the albedo.
+    Level ``l`` is a table of ``(C, r_l + 1, r_l + 1)`` node values interpolated bilinearly
+    (``grid_sample``; the albedo needs no smooth derivatives, and the lookups cost ``O(points)``
+    rather than a full-grid pass); the levels are summed with the coarse-to-fine weights and
+    fed to an MLP with softplus activations. Used for the albedo.
 
     Parameters
     ----------
     bounds, resolutions:
-        As :class:`HeightField`.
+        As :class:`HeightField` (any increasing resolutions).
     features:
         Channels of the grid.
     hidden, layers:
@@ -408,8 +458,14 @@ class FeatureField(nn.Module):
     def __init__(self, bounds: Sequence[float], resolutions: Sequence[int], features: int = 4,
                  hidden: int = 32, layers: int = 1, outputs: int = 1, seed: int = 0):
         super().__init__()
+        x0, x1, y0, y1 = (float(b) for b in bounds)
+        if not all(math.isfinite(v) for v in (x0, x1, y0, y1)) or not (x1 > x0 and y1 > y0):
+            raise ConfigError(f"grid bounds must be finite with x0 < x1 and y0 < y1, got {tuple(bounds)}")
+        self.bounds = (x0, x1, y0, y1)
+        self.resolutions = [int(r) for r in resolutions]
         gen = torch.Generator().manual_seed(int(seed))
-        self.pyramid = BSplinePyramid(bounds, resolutions, channels=features, init_std=1e-2, generator=gen)
+        self.levels = nn.ParameterList(
+            [nn.Parameter(torch.randn(features, r + 1, r + 1, generator=gen) * 1e-2) for r in self.resolutions])
         dims = [features] + [hidden] * layers + [outputs]
         mods: list[nn.Module] = []
         for k in range(len(dims) - 1):
@@ -417,32 +473,35 @@ class FeatureField(nn.Module):
             if k < len(dims) - 2:
                 mods.append(nn.Softplus(beta=4.0))
         self.mlp = nn.Sequential(*mods)
-        self.register_buffer("level_weight", torch.ones(len(resolutions), dtype=torch.float32))
+        self.register_buffer("level_weight", torch.ones(len(self.resolutions), dtype=torch.float32))
 
     def set_level_weights(self, w) -> None:
         self.level_weight.copy_(torch.as_tensor(w, dtype=torch.float32))
 
-    def feature_raster(self) -> torch.Tensor:
-        """The features at the finest knots, ``(C, R + 1, R + 1)`` (differentiable)."""
-        return knot_values(self.pyramid.collapse(self.level_weight))
+    def features(self, xy: torch.Tensor) -> torch.Tensor:
+        """Summed level features ``(..., C)`` at points ``xy (..., 2)``."""
+        x0, x1, y0, y1 = self.bounds
+        lead = xy.shape[:-1]
+        g = torch.stack([(xy[..., 0] - x0) / (x1 - x0) * 2 - 1, (xy[..., 1] - y0) / (y1 - y0) * 2 - 1], -1)
+        g = g.reshape(1, 1, -1, 2)
+        acc = None
+        for w, table in zip(self.level_weight.tolist(), self.levels):
+            if w == 0.0:
+                continue
+            f = F.grid_sample(table[None].to(xy.dtype), g, mode="bilinear", padding_mode="border",
+                              align_corners=True)[0, :, 0]
+            acc = w * f if acc is None else acc + w * f
+        if acc is None:
+            acc = torch.zeros(self.levels[0].shape[0], g.shape[2], dtype=xy.dtype, device=xy.device)
+        return acc.T.reshape(*lead, -1)
 
     def evaluator(self):
-        """A callable ``xy (..., 2) -> outputs (..., outputs)`` sharing one feature raster."""
-        raster = self.feature_raster()
-        x0, x1, y0, y1 = self.pyramid.bounds
-
-        def call(xy: torch.Tensor) -> torch.Tensor:
-            lead = xy.shape[:-1]
-            g = torch.stack([(xy[..., 0] - x0) / (x1 - x0) * 2 - 1, (xy[..., 1] - y0) / (y1 - y0) * 2 - 1], -1)
-            f = F.grid_sample(raster[None].to(xy.dtype), g.reshape(1, 1, -1, 2), mode="bilinear",
-                              padding_mode="border", align_corners=True)[0, :, 0].T
-            return self.mlp(f.to(self.mlp[0].weight.dtype)).reshape(*lead, -1)
-
-        return call
+        """A callable ``xy (..., 2) -> outputs (..., outputs)`` (the interface of :class:`HeightField`)."""
+        return self.forward
 
     def forward(self, xy: torch.Tensor) -> torch.Tensor:
         """MLP outputs ``(..., outputs)`` at points ``xy (..., 2)``."""
-        return self.evaluator()(xy)
+        return self.mlp(self.features(xy).to(self.mlp[0].weight.dtype))
 
 
 class HeightRaster:

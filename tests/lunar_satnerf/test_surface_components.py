@@ -157,7 +157,7 @@ def test_feature_field_output_shape_and_gradient():
     out = ff(xy)
     assert out.shape == (5, 7, 1)
     out.sum().backward()
-    assert torch.isfinite(ff.pyramid.levels[0].grad).all()
+    assert torch.isfinite(ff.levels[0].grad).all()
 
 
 # ---- S-density and sampling -----------------------------------------------------------------

@@ -4,15 +4,16 @@ For each scene (the simulator's ``large`` and ``polar`` presets, and ``polar`` w
 illumination) it trains, in the same run and on the same machine:
 
 * ``surface`` with its default anchors (tie points + LOLA), and without anchors (``anchors=()``);
-* the field issue's density model (``--density``, default S-NeRF with lunar-Lambert shading from
-  the density gradient's normal, the physically shaded option);
+* the field issue's density model(s) (``--density``: configurations of
+  ``benchmarks/bench_field.py``; default ``fast``, S-NeRF on the planar grid with lunar-Lambert
+  shading from the density gradient's normal, the physically shaded option);
 
 and records after 30, 60, 120 and 300 s of training (callbacks are not timed) the DEM's error
 against the truth DEM on the field's default grid (``TrainedField.extract_dem()``, inside the
-scene's bounds): MAE, NMAD and bias, in metres and in GSD, beside the best-fit plane to the truth
-on the same cells (a DEM that does not beat the plane has learned no terrain). On ``polar`` the
-errors are split between the permanently shadowed floor (cells every view that sees them has in
-shadow, from the simulator's truth shadow masks) and the terrain some view sees sunlit. It also
+scene's bounds), scored by :class:`lunar_satnerf.scoring.TruthScorer`: MAE, NMAD and bias, in
+metres and in GSD, beside the best-fit plane to the truth on the same cells (a DEM that does not
+beat the plane has learned no terrain). On ``polar`` the errors are split between the
+permanently shadowed floor (cells in shadow in every view) and the cells lit in every view. It also
 measures the relit novel view (the held-out view under its own sun, never trained on) as PSNR
 against its image, and writes error maps and the shadow-free ortho of ``polar``.
 
@@ -41,11 +42,8 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
-from dem import read_dem  # noqa: E402
-from dem.stats import error_stats  # noqa: E402
 from lunar_satnerf import train_field  # noqa: E402
 from lunar_satnerf.dataset import load_dataset  # noqa: E402
-from lunar_satnerf.imageio import read_image  # noqa: E402
 
 DOCS = ROOT / "docs" / "benchmarks"
 
@@ -72,71 +70,22 @@ def simulate_scene(name: str, cache: Path) -> Path:
 
 
 # ---------------------------------------------------------------------------------------------
-# truth on the product grid
+# scoring (the project's scorer: lunar_satnerf.scoring.TruthScorer)
 
 
-class Truth:
-    """The truth DEM and region masks on a field's default grid."""
-
-    def __init__(self, ds_dir: Path, grid, norm):
-        ds = load_dataset(ds_dir)
-        self.ds = ds
-        self.grid = grid
-        truth = read_dem(ds.truth["dem"])
-        lon, lat = grid.lonlat()
-        self.lon, self.lat = lon, lat
-        self.heights = truth.sample(lon, lat)
-        enu = norm.frame.lonlat_to_local(lon, lat, np.nan_to_num(self.heights))
-        e0, e1, n0, n1 = ds.local_bounds()
-        self.inside = (np.isfinite(self.heights) & (enu[..., 0] >= e0) & (enu[..., 0] <= e1)
-                       & (enu[..., 1] >= n0) & (enu[..., 1] <= n1))
-        a = np.c_[enu[..., 0][self.inside], enu[..., 1][self.inside], np.ones(int(self.inside.sum()))]
-        coef, *_ = np.linalg.lstsq(a, self.heights[self.inside], rcond=None)
-        self.plane = np.full(lon.shape, np.nan)
-        self.plane[self.inside] = a @ coef
-        self.psr, self.sunlit = self._shadow_regions(ds)
-
-    def _shadow_regions(self, ds):
-        """Cells in shadow in every view that sees them (PSR floor) / sunlit in at least one."""
-        from cameras import lonlat_to_xyz
-
-        xyz = lonlat_to_xyz(self.lon, self.lat, np.nan_to_num(self.heights), ds.body)
-        seen = np.zeros(self.lon.shape, dtype=int)
-        lit = np.zeros(self.lon.shape, dtype=bool)
-        masks = ds.truth.get("shadow_masks", [])
-        if not masks:
-            return np.zeros(self.lon.shape, bool), self.inside.copy()
-        for i, mpath in enumerate(masks):
-            cam = ds.load_camera(i)
-            mask = read_image(mpath)
-            pix = cam.project(xyz)
-            with np.errstate(invalid="ignore"):
-                ok = np.isfinite(pix).all(-1) & (pix[..., 0] >= 0) & (pix[..., 0] < cam.width) & \
-                    (pix[..., 1] >= 0) & (pix[..., 1] < cam.height)
-            c = np.clip(np.nan_to_num(pix[..., 0]).astype(int), 0, cam.width - 1)
-            r = np.clip(np.nan_to_num(pix[..., 1]).astype(int), 0, cam.height - 1)
-            shadow = mask[r, c] > 0
-            seen += ok
-            lit |= ok & ~shadow
-        psr = self.inside & (seen >= 2) & ~lit
-        return psr, self.inside & lit
-
-    def errors(self, dem_heights: np.ndarray) -> dict:
-        e = dem_heights - self.heights
-        gsd = self.ds.gsd_m
-        out = {}
-        for region, mask in (("all", self.inside), ("psr", self.psr), ("sunlit", self.sunlit)):
-            sel = mask & np.isfinite(e)
-            if sel.sum() < 10:
-                out[region] = {"mae": math.nan, "nmad": math.nan, "bias": math.nan, "n": int(sel.sum()),
-                               "mae_gsd": math.nan, "valid": float(sel.sum() / max(mask.sum(), 1))}
-                continue
-            s = error_stats(e[sel])
-            out[region] = {"mae": s["mae"], "nmad": s["nmad"], "bias": s["median"], "n": s["n"],
-                           "mae_gsd": s["mae"] / gsd, "valid": float(sel.sum() / mask.sum())}
-        p = error_stats((self.plane - self.heights)[self.inside])
-        out["plane_mae"] = p["mae"]
-        return out
+def score(scorer, dem) -> dict:
+    """MAE / NMAD / bias of ``dem`` overall, on cells lit in every view and on cells shadowed in
+    every view (the permanently shadowed floor), plus the best-fit plane's MAE."""
+    s = scorer.score(dem)
+    gsd = s["gsd_m"]
+    out = {"plane_mae": s["plane"]["mae"], "beats_plane": s["beats_plane"]}
+    for region, st in (("all", s), ("lit", s.get("lit")), ("psr", s.get("shadowed"))):
+        if st is None:
+            continue
+        out[region] = {"mae": st["mae"], "nmad": st["nmad"], "bias": st["median"], "n": st["n"],
+                       "mae_gsd": st["mae"] / gsd}
+    out["all"]["valid"] = float(s["n"] / max(s["n"] + s["n_excluded"], 1))
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -165,11 +114,11 @@ def run(ds_dir: Path, model: str, anchors, seconds: list[float], seed: int, over
     def grade(field_, t):
         key = str(ds_dir)
         if key not in truths:
-            truths[key] = Truth(ds_dir, field_.default_grid(), field_.normalization)
-        truth = truths[key]
+            from lunar_satnerf.scoring import TruthScorer
+
+            truths[key] = TruthScorer(load_dataset(ds_dir))
         t0 = time.perf_counter()
-        dem = field_.extract_dem(truth.grid)
-        ev = truth.errors(dem.heights)
+        ev = score(truths[key], field_.extract_dem())
         ev["seconds"] = t
         ev["step"] = field_.step
         ev["extract_s"] = time.perf_counter() - t0
@@ -178,7 +127,9 @@ def run(ds_dir: Path, model: str, anchors, seconds: list[float], seed: int, over
         print(f"  {model:8s} anchors={'default' if anchors is None else (','.join(anchors) or 'none'):16s} seed={seed} "
               f"t={t:5.0f}s step={field_.step:5d} MAE={all_.get('mae', float('nan')):.2f} m "
               f"NMAD={all_.get('nmad', float('nan')):.2f} bias={all_.get('bias', float('nan')):+.2f} "
-              f"(plane {ev['plane_mae']:.2f})", flush=True)
+              f"(plane {ev['plane_mae']:.2f}) valid={all_.get('valid', 0):.2f}"
+              + (f" shadowed-floor MAE={ev['psr']['mae']:.2f} lit MAE={ev['lit']['mae']:.2f}" if "psr" in ev else ""),
+              flush=True)
 
     def callback(rec, field_):
         while state["next"] < len(marks) and rec["seconds"] >= marks[state["next"]] - 1e-9:
@@ -213,7 +164,7 @@ def median_rows(results: list[dict]) -> list[dict]:
         rows = [r["rows"][k] for r in results if k < len(r["rows"])]
         m = {"seconds": rows[0]["seconds"], "step": float(np.median([r["step"] for r in rows])),
              "plane_mae": rows[0]["plane_mae"]}
-        for region in ("all", "psr", "sunlit"):
+        for region in ("all", "psr", "lit"):
             vals = [r[region] for r in rows if region in r]
             if vals:
                 m[region] = {key: float(np.median([v[key] for v in vals])) for key in vals[0]}
@@ -256,27 +207,30 @@ def plot_accuracy(all_results: dict, path: Path, gsd: dict) -> None:
     plt.close(fig)
 
 
-def plot_polar(field_, truth: Truth, path: Path) -> None:
-    """Error map, PSR outline, an input image and the shadow-free ortho of a polar field."""
+def plot_polar(field_, scorer, path: Path) -> None:
+    """Error map with the shadowed floor outlined, an input image, and the shadow-free ortho."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    prods = field_.ortho_products(truth.grid)
-    err = np.where(truth.inside, prods.height - truth.heights, np.nan)
-    ds = truth.ds
+    prods = field_.ortho_products()
+    dem = prods.dem()
+    err = scorer.errors(dem)
+    ref, _, shadow = scorer._truth_on(dem.grid)
+    floor = (shadow >= 1.0).astype(float) if shadow is not None else np.zeros_like(err)
+    ds = scorer.dataset
     img = ds.load_image(ds.split_indices("train")[0])
     fig, ax = plt.subplots(1, 3, figsize=(16, 5))
     im = ax[0].imshow(err, cmap="RdBu_r", vmin=-15, vmax=15)
-    ax[0].contour(truth.psr.astype(float), levels=[0.5], colors="k", linewidths=0.8)
+    ax[0].contour(floor, levels=[0.5], colors="k", linewidths=0.8)
     plt.colorbar(im, ax=ax[0], label="DEM - truth (m)")
-    ax[0].set_title("surface + anchors: error (PSR outlined)")
+    ax[0].set_title("surface: DEM error (floor shadowed in every view outlined)")
     ax[1].imshow(img, cmap="gray", vmin=0, vmax=np.nanpercentile(img, 99.5))
     ax[1].set_title("an input image (the floor is dark)")
-    sf = np.where(truth.inside, prods.shadowfree, np.nan)
+    sf = prods.shadowfree
     ax[2].imshow(sf, cmap="gray", vmin=0, vmax=np.nanpercentile(sf, 99.5))
-    ax[2].contour(truth.psr.astype(float), levels=[0.5], colors="tab:orange", linewidths=0.8)
+    ax[2].contour(floor, levels=[0.5], colors="tab:orange", linewidths=0.8)
     ax[2].set_title("shadow-free ortho (sun visibility 1)")
     for a in ax:
         a.set_xticks([])
@@ -293,17 +247,21 @@ def write_markdown(all_results: dict, args, gsd: dict, path: Path, extras: dict)
              f"{os.cpu_count()} cores, torch {torch.__version__} with {torch.get_num_threads()} threads, "
              f"load average at start {extras['load']:.1f}). Medians of {args.repeats} run(s) with seeds "
              f"0..{args.repeats - 1}; every model of a scene trained in the same run on the same machine.", "",
-             "DEM errors are `TrainedField.extract_dem()` (the field's default grid, 3 GSD posting) minus the "
-             "simulator's truth DEM, inside the scene's bounds. `plane` is the best-fit plane to the truth on "
-             "the same cells; the physical bound of stereo is about 0.2-0.4 GSD. `surface` is the height "
+             "DEM errors are `TrainedField.extract_dem()` (the field's default grid over the scene's bounds, "
+             "3 GSD posting) minus the simulator's truth DEM, scored by `lunar_satnerf.scoring.TruthScorer`; "
+             "`plane` is the best-fit plane to the truth on the same cells; the physical bound of stereo is "
+             "about 0.2-0.4 GSD. On `polar`, `shadowed floor` are the cells in shadow in every view and `lit` "
+             "the cells lit in every view (`truth/shadow_fraction.tif`). `surface` is the height "
              "field with explicit lunar illumination (default anchors: tie points + LOLA); `surface, no "
-             "anchors` turns anchoring off; the density model is the field issue's "
-             f"`{args.density}`.", ""]
+             "anchors` turns anchoring off; the density model(s) are configurations of "
+             "`benchmarks/bench_field.py`: "
+             + "; ".join(f"`{k}` = `{v[0]}` with `{json.dumps(v[1], default=str)}`" for k, v in extras["density"].items())
+             + ".", ""]
     for scene, per_model in all_results.items():
         g = gsd[scene]
         lines += [f"## {scene} (GSD {g:.2f} m)", "",
                   "| model | t (s) | steps | MAE (m) | MAE (GSD) | NMAD (m) | bias (m) | plane MAE (m) |"
-                  + (" PSR floor MAE (m) | sunlit MAE (m) |" if scene.startswith("polar") else ""),
+                  + (" shadowed-floor MAE (m) | lit MAE (m) |" if scene.startswith("polar") else ""),
                   "|---|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if scene.startswith("polar") else "")]
         for label, results in per_model.items():
             for r in median_rows(results):
@@ -312,7 +270,7 @@ def write_markdown(all_results: dict, args, gsd: dict, path: Path, extras: dict)
                        f"{fmt(a.get('mae_gsd'))} | {fmt(a.get('nmad'))} | {fmt(a.get('bias'))} | "
                        f"{fmt(r['plane_mae'])} |")
                 if scene.startswith("polar"):
-                    row += f" {fmt(r.get('psr', {}).get('mae'))} | {fmt(r.get('sunlit', {}).get('mae'))} |"
+                    row += f" {fmt(r.get('psr', {}).get('mae'))} | {fmt(r.get('lit', {}).get('mae'))} |"
                 lines.append(row)
         lines.append("")
         psnr = {label: [res["relit_psnr"] for res in results if res["relit_psnr"] is not None]
@@ -338,8 +296,9 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", default="large,polar,polar-nosec")
     p.add_argument("--seconds", default="30,60,120,300", help="checkpoints, training seconds")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--density", default="snerf:shading=lunar-lambert",
-                   help="the density model beside it: name[:option=value,...]")
+    p.add_argument("--density", default="fast",
+                   help="density configurations of benchmarks/bench_field.py to run beside it (comma-separated "
+                        "names of its CONFIGS; default: 'fast', S-NeRF on the planar grid with lunar-Lambert shading)")
     p.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     p.add_argument("--cache", default=str(ROOT / "bench_out" / "surface"), help="simulated scenes and raw results")
     p.add_argument("--out", default=str(DOCS / "surface.md"))
@@ -349,14 +308,17 @@ def main(argv=None) -> int:
     seconds = [float(s) for s in args.seconds.split(",")]
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
-    dname, _, dopts = args.density.partition(":")
-    doverrides = {}
-    for kv in filter(None, dopts.split(",")):
-        k, _, v = kv.partition("=")
-        doverrides[k] = json.loads(v) if v[:1] in "0123456789-[{tf" and v not in ("true", "false") else v
-    configs = [("surface", "surface", None, {}), ("surface, no anchors", "surface", (), {}),
-               (f"{dname} (density)", dname, None, doverrides)]
-    extras = {"load": os.getloadavg()[0]}
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_field import CONFIGS as DENSITY_CONFIGS
+
+    configs = [("surface", "surface", None, {}), ("surface, no anchors", "surface", (), {})]
+    for name in filter(None, args.density.split(",")):
+        if name not in DENSITY_CONFIGS:
+            p.error(f"unknown density configuration {name!r}; choose from {sorted(DENSITY_CONFIGS)}")
+        model, over = DENSITY_CONFIGS[name]
+        configs.append((f"{name} (density: {model})", model, None, dict(over)))
+    extras_density = {name: DENSITY_CONFIGS[name] for name in filter(None, args.density.split(","))}
+    extras = {"load": os.getloadavg()[0], "density": extras_density}
     all_results, gsd = {}, {}
     polar_field = None
     for scene in args.scenes.split(","):
@@ -370,7 +332,7 @@ def main(argv=None) -> int:
                 res = run(ds_dir, model, anchors, seconds, rep, over, truths)
                 f = res.pop("field")
                 if scene == "polar" and label == "surface" and rep == 0:
-                    polar_field = (f, next(iter(truths.values())))
+                    polar_field = (f, truths[str(ds_dir)])
                 per_model.setdefault(label, []).append(res)
         all_results[scene] = per_model
         (cache / "results.json").write_text(json.dumps(

@@ -1,0 +1,259 @@
+"""What accuracy costs in time: every model and quality preset on the small, large and polar scenes.
+
+For each preset the scene is simulated once (timed); every (model, quality) pair is then built
+with :func:`lunar_satnerf.pipeline.build` - the code path of ``lunar-dem build`` - and its report
+gives the wall seconds of each stage (load, train, extract, compare) and the DEM's error against
+the simulated truth (MAE and NMAD in metres and in GSDs, separately for cells lit in every view and
+cells shadowed in every view, with the best-fit plane's MAE beside it), its bias against the
+simulated LOLA shots, and the novel-view PSNR on held-out views. The bundle-adjustment stage is
+timed once per preset with :func:`lunar_satnerf.adjust.adjust_dataset` on the same images.
+
+Training time per quality is capped (``--seconds``) so the whole grid fits in a few hours on a
+2-core machine; the cap, the iterations reached and the wall time are all in the table.
+
+Writes ``docs/benchmarks/accuracy-vs-time.md``, ``accuracy-vs-time.png`` and
+``accuracy-vs-time.json`` (all rows). Run on a quiet machine::
+
+    .venv/bin/python benchmarks/accuracy_vs_time.py            # the full grid
+    .venv/bin/python benchmarks/accuracy_vs_time.py --quick    # a smoke run, minutes
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+DOCS = ROOT / "docs" / "benchmarks"
+
+#: scene sizes of the benchmark (views, image size); a test view is held out where views >= 5
+SCENES = {"small": {"views": 6, "size": 128}, "large": {"views": 6, "size": 192}, "polar": {"views": 6, "size": 160}}
+MODELS = ("surface", "snerf", "satnerf", "nerf", "rff", "gaussnerf")
+QUALITIES = ("draft", "standard", "fine")
+#: training-time cap per quality preset (seconds)
+SECONDS = {"draft": 45.0, "standard": 120.0, "fine": 300.0}
+
+
+def machine() -> str:
+    import numpy
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, numpy {numpy.__version__}, "
+            f"torch {torch.__version__}, {torch.get_num_threads()} torch threads")
+
+
+def simulate_scene(preset: str, out: Path, views: int, size: int) -> tuple[Path, float]:
+    from lunar_satnerf.scene import simulate
+
+    t = time.perf_counter()
+    path = simulate(preset, out / f"{preset}_{views}v_{size}px", views=views, size=size, overwrite=True)
+    return path, time.perf_counter() - t
+
+
+def time_bundle_adjust(dataset: Path, out: Path) -> dict:
+    from lunar_satnerf.adjust import adjust_dataset
+    from lunar_satnerf.errors import SatNerfError
+
+    target = out / f"ba_{dataset.name}"
+    if target.exists():
+        shutil.rmtree(target)
+    t = time.perf_counter()
+    try:
+        res = adjust_dataset(dataset, target, cameras_dir=target / "cameras", write_manifest=True)
+    except SatNerfError as exc:
+        return {"seconds": time.perf_counter() - t, "error": str(exc)}
+    return {"seconds": time.perf_counter() - t, "rms_before_px": res.report["rms_before_px"],
+            "rms_after_px": res.report["rms_after_px"], "n_inliers": res.report["n_inliers"]}
+
+
+def build_one(dataset: Path, out: Path, model: str, quality: str, seconds: float, seed: int) -> dict:
+    from lunar_satnerf.pipeline import build
+
+    target = out / f"{dataset.name}_{model}_{quality}"
+    t = time.perf_counter()
+    report = build(dataset, target, model=model, quality=quality, max_seconds=seconds, seed=seed,
+                   overwrite=True, progress=False)
+    wall = time.perf_counter() - t
+    truth = report.get("truth") or {}
+    alt = report.get("altimetry") or {}
+    nv = report.get("novel_view") or {}
+
+    def sub(group, key):
+        g = truth.get(group)
+        return None if not g else g.get(key)
+
+    return {
+        "model": model, "quality": quality, "cap_s": seconds, "iters": report["training"]["iters"],
+        "timings": report["timings"], "wall_s": wall,
+        "mae": truth.get("mae"), "nmad": truth.get("nmad"), "bias": truth.get("mean"), "rmse": truth.get("rmse"),
+        "mae_gsd": truth.get("mae_gsd"), "nmad_gsd": truth.get("nmad_gsd"),
+        "plane_mae": (truth.get("plane") or {}).get("mae"), "beats_plane": truth.get("beats_plane"),
+        "lit_mae": sub("lit", "mae"), "lit_nmad": sub("lit", "nmad"),
+        "shadow_mae": sub("shadowed", "mae"), "shadow_nmad": sub("shadowed", "nmad"),
+        "shadow_n": sub("shadowed", "n"),
+        "lola_bias": alt.get("mean"), "lola_rmse": alt.get("rmse"), "psnr": nv.get("psnr"),
+    }
+
+
+def fmt(v, nd=2):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int):
+        return str(v)
+    return f"{v:.{nd}f}"
+
+
+def write_markdown(results: dict, meta: dict, docs: Path) -> Path:
+    lines = [
+        "# What accuracy costs in time",
+        "",
+        f"Generated by `benchmarks/accuracy_vs_time.py` (do not edit by hand) on {meta['date']}: {meta['machine']}; "
+        f"{meta['total_s']:.0f} s in all.",
+        "",
+        "Each row is one `lunar-dem build` (the `lunar_satnerf.pipeline.build` code path) of a simulated scene, "
+        "its training capped at the quality's time budget. DEM errors are DEM minus the simulated truth on the "
+        "DEM's grid (3 x GSD posting); `plane` is the MAE of the best-fit plane to the truth on the same cells "
+        "(a DEM that does not beat it has learned no terrain); `lit` / `shadow` restrict to cells lit in every "
+        "view / in shadow in every view (`-`: no such cells); LOLA is the DEM minus the simulated LOLA shots; "
+        "PSNR is on the held-out views. Seconds are wall-clock, one run each (the grid is too long to repeat; "
+        "the machine is shared, so compare rows of one run).",
+        "",
+        "![accuracy vs time](accuracy-vs-time.png)",
+        "",
+    ]
+    for preset, res in results.items():
+        sc = res["scene"]
+        lines += [
+            f"## `{preset}`: {sc['views']} views of {sc['size']} px, GSD {sc['gsd_m']:.3g} m",
+            "",
+            f"simulate: {sc['simulate_s']:.1f} s; bundle adjustment of the same views: "
+            + (f"{res['bundle_adjust']['seconds']:.1f} s (RMS {res['bundle_adjust']['rms_before_px']:.2f} -> "
+               f"{res['bundle_adjust']['rms_after_px']:.2f} px)" if "error" not in res["bundle_adjust"]
+               else f"{res['bundle_adjust']['seconds']:.1f} s, failed: {res['bundle_adjust']['error']}"),
+            "",
+            "| model | quality | cap s | iters | train s | extract s | compare s | total s | MAE m | MAE GSD | NMAD m "
+            "| NMAD GSD | plane MAE m | beats plane | lit MAE m | shadow MAE m | LOLA bias m | PSNR dB |",
+            "|" + "---|" * 18,
+        ]
+        for r in res["rows"]:
+            tm = r["timings"]
+            lines.append(
+                f"| {r['model']} | {r['quality']} | {r['cap_s']:.0f} | {r['iters']} | {tm.get('train', 0):.1f} | "
+                f"{tm.get('extract', 0):.1f} | {tm.get('compare', 0):.1f} | {tm.get('total', 0):.1f} | "
+                f"{fmt(r['mae'], 3)} | {fmt(r['mae_gsd'])} | {fmt(r['nmad'], 3)} | {fmt(r['nmad_gsd'])} | "
+                f"{fmt(r['plane_mae'], 3)} | {fmt(r['beats_plane'])} | {fmt(r['lit_mae'], 3)} | "
+                f"{fmt(r['shadow_mae'], 3)} | {fmt(r['lola_bias'], 3)} | {fmt(r['psnr'])} |")
+        lines.append("")
+    path = docs / "accuracy-vs-time.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def plot(results: dict, docs: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    presets = list(results)
+    fig, axes = plt.subplots(1, len(presets), figsize=(5.2 * len(presets), 4.4), squeeze=False)
+    markers = {"draft": "o", "standard": "s", "fine": "^"}
+    colors = {m: f"C{i}" for i, m in enumerate(MODELS)}
+    for ax, preset in zip(axes[0], presets):
+        res = results[preset]
+        for model in MODELS:
+            rows = [r for r in res["rows"] if r["model"] == model and r["mae_gsd"] is not None]
+            if not rows:
+                continue
+            rows.sort(key=lambda r: r["timings"].get("total", 0))
+            ax.plot([r["timings"]["total"] for r in rows], [r["mae_gsd"] for r in rows], "-", color=colors[model],
+                    alpha=0.5)
+            for r in rows:
+                ax.plot(r["timings"]["total"], r["mae_gsd"], markers[r["quality"]], color=colors[model],
+                        label=model if r is rows[0] else None)
+        planes = [r["plane_mae"] / res["scene"]["gsd_m"] for r in res["rows"] if r["plane_mae"] is not None]
+        if planes:
+            ax.axhline(planes[0], color="k", ls="--", lw=1, label="best-fit plane")
+        ax.axhline(1.0, color="grey", ls=":", lw=1, label="1 GSD")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("wall seconds of the build (load + train + extract + compare)")
+        ax.set_ylabel("DEM MAE vs truth (GSD)")
+        ax.set_title(f"{preset} (markers: o draft, s standard, ^ fine)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = docs / "accuracy-vs-time.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--presets", default=",".join(SCENES))
+    p.add_argument("--models", default=",".join(MODELS))
+    p.add_argument("--qualities", default=",".join(QUALITIES))
+    p.add_argument("--seconds", default=",".join(str(SECONDS[q]) for q in QUALITIES),
+                   help="training caps for draft,standard,fine")
+    p.add_argument("--quick", action="store_true", help="tiny scenes and 10 s caps: a smoke test of the script")
+    p.add_argument("--work", default=str(ROOT / "bench_out" / "accuracy_vs_time"), help="scratch folder")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--docs", default=str(DOCS), help="where the table, plot and JSON go")
+    args = p.parse_args(argv)
+    caps = dict(zip(QUALITIES, (float(s) for s in args.seconds.split(","))))
+    scenes = {k: dict(SCENES[k]) for k in args.presets.split(",")}
+    if args.quick:
+        caps = {q: 10.0 for q in QUALITIES}
+        scenes = {k: {"views": 5, "size": 48} for k in scenes}
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    results = {}
+    for preset, sc in scenes.items():
+        from lunar_satnerf.dataset import load_dataset
+
+        dataset, sim_s = simulate_scene(preset, work, sc["views"], sc["size"])
+        gsd = load_dataset(dataset).gsd_m
+        print(f"[{preset}] simulated in {sim_s:.1f} s (GSD {gsd:.3g} m)", flush=True)
+        ba = time_bundle_adjust(dataset, work)
+        print(f"[{preset}] bundle adjustment: {ba}", flush=True)
+        rows = []
+        for model in args.models.split(","):
+            for quality in args.qualities.split(","):
+                row = build_one(dataset, work, model, quality, caps[quality], args.seed)
+                rows.append(row)
+                print(f"[{preset}] {model:9s} {quality:8s} {row['timings']['total']:7.1f} s  MAE {fmt(row['mae'], 3)} m "
+                      f"({fmt(row['mae_gsd'])} GSD)  plane {fmt(row['plane_mae'], 3)} m  PSNR {fmt(row['psnr'])}",
+                      flush=True)
+        results[preset] = {"scene": {**sc, "gsd_m": gsd, "simulate_s": sim_s}, "bundle_adjust": ba, "rows": rows}
+    meta = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
+            "total_s": time.perf_counter() - t_all, "caps_s": caps, "quick": args.quick}
+    docs = Path(args.docs)
+    docs.mkdir(parents=True, exist_ok=True)
+    (docs / "accuracy-vs-time.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
+    print(write_markdown(results, meta, docs))
+    print(plot(results, docs))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -168,6 +168,39 @@ def write_markdown(results: dict, meta: dict, docs: Path) -> Path:
     return path
 
 
+README_START = "<!-- accuracy-vs-time:start (written by benchmarks/accuracy_vs_time.py) -->"
+README_END = "<!-- accuracy-vs-time:end -->"
+
+
+def readme_block(results: dict, meta: dict) -> str:
+    """The README's summary: per scene, the best DEM of each model and quality (MAE in GSD, seconds)."""
+    lines = [README_START, "",
+             f"Measured by `benchmarks/accuracy_vs_time.py` on {meta['date']} ({meta['machine']}); full table in "
+             "[docs/benchmarks/accuracy-vs-time.md](docs/benchmarks/accuracy-vs-time.md).", "",
+             "| scene | model | quality | build s | DEM MAE (GSD) | NMAD (GSD) | best-fit plane (GSD) | PSNR dB |",
+             "|---|---|---|---|---|---|---|---|"]
+    for preset, res in results.items():
+        gsd = res["scene"]["gsd_m"]
+        for r in res["rows"]:
+            plane = None if r["plane_mae"] is None else r["plane_mae"] / gsd
+            lines.append(f"| {preset} | {r['model']} | {r['quality']} | {r['timings'].get('total', 0):.0f} | "
+                         f"{fmt(r['mae_gsd'])} | {fmt(r['nmad_gsd'])} | {fmt(plane)} | {fmt(r['psnr'])} |")
+    lines += ["", "![accuracy vs time](docs/benchmarks/accuracy-vs-time.png)", "", README_END]
+    return "\n".join(lines)
+
+
+def update_readme(results: dict, meta: dict, readme: Path) -> bool:
+    """Replace the README's block between the markers (if both are there); True if replaced."""
+    if not readme.exists():
+        return False
+    text = readme.read_text()
+    i, j = text.find(README_START), text.find(README_END)
+    if i < 0 or j < i:
+        return False
+    readme.write_text(text[:i] + readme_block(results, meta) + text[j + len(README_END):])
+    return True
+
+
 def plot(results: dict, docs: Path) -> Path:
     import matplotlib
 
@@ -252,6 +285,8 @@ def main(argv=None) -> int:
     (docs / "accuracy-vs-time.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
     print(write_markdown(results, meta, docs))
     print(plot(results, docs))
+    if not args.quick and Path(args.docs).resolve() == DOCS.resolve():
+        print("README updated" if update_readme(results, meta, ROOT / "README.md") else "README has no markers")
     return 0
 
 

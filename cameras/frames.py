@@ -9,7 +9,7 @@ Conventions (see DESIGN.md):
   planetocentric and planetodetic latitude coincide; on an ellipsoid (:data:`EARTH`, WGS84, used
   only so real Earth RPC files can be tested) latitude and height are geodetic, as RPC files and
   GDAL define them;
-* body-fixed Cartesian coordinates are metres in float64, always: at lunar radius float32 has a
+* body-fixed Cartesian coordinates are metres in float64, always: at lunar radius single precision has a
   spacing of 0.125 m.
 
 >>> import numpy as np

@@ -125,16 +125,6 @@ class SurfaceOptions:
                                         "noisiest one (1: all images weigh the same)")
 
 
-# ---------------------------------------------------------------------------------------------
-
-
-def _progress(step: int, arg) -> float:
-    """The trainer passes the share of the budget used; a step total (int > 1) is accepted too."""
-    if isinstance(arg, (int, np.integer)) and not isinstance(arg, bool) and arg > 1:
-        return min(step / float(arg), 1.0)
-    return min(max(float(arg), 0.0), 1.0)
-
-
 class SurfaceField(FieldModel):
     """The ``surface`` model (see the module docstring); built by :func:`build_surface`.
 
@@ -169,6 +159,9 @@ class SurfaceField(FieldModel):
         self.metres = float(norm.scale)  # metres per normalised unit
         lo, hi = norm.box
         self.bounds = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+        c = norm.centre
+        self._observed = ((norm.east_pad[0] - c[0]) / self.metres, (norm.east_pad[1] - c[0]) / self.metres,
+                          (norm.north_pad[0] - c[1]) / self.metres, (norm.north_pad[1] - c[1]) / self.metres)
         self.register_buffer("gsd", torch.tensor(float(gsd_m), dtype=torch.float64))
         gsd_u = float(gsd_m) / self.metres
         extent = max(self.bounds[1] - self.bounds[0], self.bounds[3] - self.bounds[2])
@@ -205,8 +198,11 @@ class SurfaceField(FieldModel):
         # per-image saturation level (normalised intensity; inf: none) and loss weight
         self.register_buffer("saturation", torch.full((n,), math.inf), persistent=False)
         self.register_buffer("image_weight", torch.ones(n), persistent=False)
-        self._ambient_rasters: AmbientRaster | None = None
-        self._ambient_step = -10 ** 9
+        # the scattered-light vectors of the training images and the step they were computed at:
+        # buffers, so that a resumed run uses the same ones as an uninterrupted run
+        c = opts.ambient_cells + 1
+        self.register_buffer("ambient_vectors", torch.zeros(n if self.use_ambient else 0, c, c, 3))
+        self.register_buffer("ambient_step", torch.tensor(-1, dtype=torch.long))
         self._ambient_cache: dict = {}
         self._step = 0
         self._gsd_u = gsd_u
@@ -222,9 +218,10 @@ class SurfaceField(FieldModel):
         self.height.set_level_weights(coarse_to_fine_weights(self.height.n_levels, p, 0.0, end))
         self.albedo_net.set_level_weights(coarse_to_fine_weights(len(self.albedo_net.resolutions), p, 0.0, end))
 
-    def on_step(self, step: int, total) -> None:
+    def on_step(self, step: int, progress: float) -> None:
+        """Before each training step: the step (refresh schedule) and the budget share used."""
         self._step = int(step)
-        self.set_progress(_progress(step, total))
+        self.set_progress(progress)
 
     def _schedule(self) -> float:
         """Fraction of the annealing done (1 after the coarse-to-fine span)."""
@@ -255,8 +252,16 @@ class SurfaceField(FieldModel):
         return self.albedo_max * torch.sigmoid(aev(xy)[..., 0])
 
     def height_at(self, xy: torch.Tensor) -> torch.Tensor:
-        """Heights ``(P,)`` (normalised local-ENU ``z``) at lateral points ``xy (P, 2)``."""
-        return self.height(xy).h
+        """Heights ``(P,)`` (normalised local-ENU ``z``) at lateral points ``xy (P, 2)``.
+
+        NaN outside the lateral region training rays can reach (the scene's bounds plus the 2 %
+        the rays are clipped to): no image constrains the height there, and a map grid that is
+        rotated against the local frame (polar stereographic) has corners out there.
+        """
+        h = self.height(xy).h
+        x0, x1, y0, y1 = self._observed
+        out = (xy[..., 0] < x0) | (xy[..., 0] > x1) | (xy[..., 1] < y0) | (xy[..., 1] > y1)
+        return torch.where(out, torch.full_like(h, math.nan), h)
 
     def albedo_at(self, xy: torch.Tensor) -> torch.Tensor:
         """Albedo ``(P,)`` (normalised intensity units) at lateral points ``xy (P, 2)``."""
@@ -329,7 +334,8 @@ class SurfaceField(FieldModel):
         height field; ``surface_samples`` sections span ``|f| <= band / s`` around it (jittered
         in training), the S-density's optical depths are composited by
         :func:`~lunar_satnerf.render.composite` with an opaque end. Channels: ``radiance``,
-        ``albedo``, ``visibility`` (of the Sun at the crossing) and ``ambient`` (``E / F``).
+        ``albedo``, ``visibility`` (of the Sun at the crossing) and ``ambient`` (the scattered
+        light received, ``max(n . G, 0)``).
         ``kw`` (the density renderer's overrides) are accepted and ignored.
         """
         perturb = bool(train and (sampling is None or getattr(sampling, "perturb", True)))
@@ -413,11 +419,12 @@ class SurfaceField(FieldModel):
             return None
         suns_img = self.scene.sun.to(sun.dtype)
         if self.training:
-            if self._ambient_rasters is None or self._step - self._ambient_step >= self.opts.ambient_every:
-                vals = self.ambient_rasters(suns_img, hev, aev, raster)
-                self._ambient_rasters = AmbientRaster(vals, self.bounds)
-                self._ambient_step = self._step
-            return self._ambient_rasters(image.expand(xy.shape[:-1]), xy)
+            every = self.opts.ambient_every
+            due = self._step - self._step % every  # refreshed at steps 0, every, 2 every, ...
+            if int(self.ambient_step) != due:
+                self.ambient_vectors.copy_(self.ambient_rasters(suns_img, hev, aev, raster))
+                self.ambient_step.fill_(due)
+            return AmbientRaster(self.ambient_vectors, self.bounds)(image.expand(xy.shape[:-1]), xy)
         # rendering: one raster per distinct sun of the batch, cached until the weights change
         key_version = tuple(int(p._version) for p in self.parameters())
         uniq, inverse = torch.unique(sun.reshape(-1, 3).detach(), dim=0, return_inverse=True)

@@ -23,6 +23,8 @@ __all__ = ["uncertainty_layer"]
 def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int = 2, seed: int = 0) -> np.ndarray:
     """Height standard deviation (m) of a trained ``surface`` field on ``grid``, ``(rows, cols)``.
 
+    NaN where the DEM is NaN (outside the region the training rays reach).
+
     Parameters
     ----------
     field_:
@@ -56,5 +58,9 @@ def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int =
     grid = field_.default_grid() if grid is None else grid
     lon, lat = grid.lonlat()
     p = norm.to_normalized(norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon)))
-    out = raster(torch.as_tensor(p[..., :2].reshape(-1, 2)))
+    xy = torch.as_tensor(p[..., :2].reshape(-1, 2))
+    out = raster(xy)
+    with torch.no_grad():
+        seen = torch.isfinite(model.height_at(xy.float()))
+    out = torch.where(seen, out, torch.full_like(out, float("nan")))
     return out.double().numpy().reshape(lon.shape)

@@ -247,6 +247,22 @@ def test_dem_is_the_height_field(trained):
     np.testing.assert_allclose(z.reshape(enu.shape[:2]) * norm.scale + norm.centre[2], enu[..., 2], atol=2e-3)
 
 
+def test_no_height_outside_the_observed_region(trained):
+    """A map grid larger than the scene (as a polar stereographic grid rotated against the local
+    frame is) gets NaN where no training ray reaches, heights elsewhere."""
+    from dem import MapGrid
+
+    norm = trained.normalization
+    big = MapGrid.for_site(norm.lon, norm.lat, (-80.0, 80.0, -80.0, 80.0), 4.0)
+    dem = trained.extract_dem(big)
+    lon, lat = big.lonlat()
+    enu = norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon))
+    inside = (np.abs(enu[..., 0]) < 50.0) & (np.abs(enu[..., 1]) < 50.0)
+    outside = (np.abs(enu[..., 0]) > 52.5) | (np.abs(enu[..., 1]) > 52.5)
+    assert np.isfinite(dem.heights[inside]).all()
+    assert np.isnan(dem.heights[outside]).all()
+
+
 def test_shadow_free_and_relit_renders(trained, tmp_path):
     f = trained
     lit = f.render_image(0)
@@ -273,7 +289,7 @@ def test_uncertainty_layer(trained):
 
     unc = uncertainty_layer(trained, max_rays=2048)
     assert unc.shape == trained.default_grid().shape
-    assert np.isfinite(unc).all() and (unc > 0).all()
+    assert np.isfinite(unc).all() and (unc > 0).all()  # the default grid is the scene's bounds
     assert np.median(unc) < trained.scene.slab_thickness * trained.normalization.scale
 
 
@@ -285,3 +301,26 @@ def test_save_and_load_round_trip(trained, tmp_path):
         torch.testing.assert_close(back.model.height_at(xy), trained.model.height_at(xy))
         torch.testing.assert_close(back.model.albedo_at(xy), trained.model.albedo_at(xy))
     assert back.model.height.resolutions == trained.model.height.resolutions
+
+
+def test_checkpoint_resume_is_exact_with_scattered_light(tmp_path):
+    """A run resumed from a checkpoint between two refreshes of the scattered-light vectors ends
+    with the same parameters as an uninterrupted run."""
+    root = make_dataset(tmp_path / "sec", size=24, views=2, sun_elevation=10.0)
+    m = json.loads((root / "scene.json").read_text())
+    m["effects"] = ["cast_shadows", "secondary_illumination"]
+    write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
+    kw = dict(progress=False, anchors=(), ambient_every=4, **{**FAST, "log_every": 2})
+    full = train_field(root, model="surface", iters=10, **kw)
+    assert full.model.use_ambient and int(full.model.ambient_step) == 8
+    ckpt = tmp_path / "ck.pt"
+    stopped = train_field(root, model="surface", iters=10, checkpoint=ckpt,
+                          callback=lambda rec, f: rec["iter"] >= 6, **kw)
+    assert stopped.interrupted and stopped.step == 6
+    resumed = train_field(root, model="surface", iters=10, resume=ckpt, progress=False, anchors=())
+    assert resumed.step == 10
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert [h["loss"] for h in full.history] == [h["loss"] for h in resumed.history]

@@ -118,6 +118,10 @@ class SurfaceOptions:
                        ("auto", "on", "off"))
     lola_weight: float = _f(0.05, "weight of the LOLA anchor loss (mean pseudo-Huber of standardised residuals)")
     tiepoint_weight: float = _f(0.02, "weight of the tie-point anchor loss")
+    tiepoint_mode: str = _f("plane", "what tie points anchor: the datum and tilt of the surface (plane) or every "
+                                     "point's height (points)", ("plane", "points"))
+    tiepoint_systematic_gsd: float = _f(0.5, "systematic error floor of the tie points' datum and tilt, in GSD "
+                                             "(features matched under different suns shift together)")
     curvature_weight: float = _f(0.1, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)")
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)")
     albedo_init: float = _f(0.0, "initial albedo in normalised intensity units (0: estimated from the images)")
@@ -597,7 +601,7 @@ def _check_options(o: SurfaceOptions) -> None:
     if not 0 < o.level_ramp <= 1:
         raise ConfigError(f"surface option 'level_ramp' must lie in (0, 1], got {o.level_ramp}")
     for name in ("lola_weight", "tiepoint_weight", "curvature_weight", "anchor_gsd_floor", "albedo_init",
-                 "noise_weight_max"):
+                 "noise_weight_max", "tiepoint_systematic_gsd"):
         if getattr(o, name) < 0:
             raise ConfigError(f"surface option {name!r} must be >= 0, got {getattr(o, name)}")
 
@@ -648,7 +652,8 @@ def _dataset_tiepoints(dataset, norm, opts: SurfaceOptions, train_images):
     m = obs.n_points
     cnt = np.bincount(obs.pt_idx, minlength=m)
     rms = np.sqrt(np.bincount(obs.pt_idx, weights=err2, minlength=m) / np.maximum(cnt, 1))
-    anc = tiepoint_anchors(pts, rms, ang, norm, gsd_m=dataset.gsd_m)
+    anc = tiepoint_anchors(pts, rms, ang, norm, gsd_m=dataset.gsd_m, mode=opts.tiepoint_mode,
+                           systematic_gsd=opts.tiepoint_systematic_gsd)
     anc.info["tracks"] = int(m)
     if len(anc) == 0:
         return None, f"none of the {m} triangulated tie points passed the quality checks"

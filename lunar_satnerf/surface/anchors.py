@@ -22,7 +22,18 @@ is taken detached).
 * **Tie points** (:func:`tiepoint_anchors`): points triangulated by the bundle-adjustment layer
   (:func:`cameras.triangulation.triangulate`), weighted by their reprojection error as Sat-NeRF
   and DS-NeRF weight their sparse depth: ``sigma = max(err_px, floor) * GSD / sin(angle)``, the
-  height uncertainty of two rays meeting at the triangulation ``angle``.
+  height uncertainty of two rays meeting at the triangulation ``angle``. By default
+  (``mode="plane"``) they anchor only the low-order part of the surface, its datum and tilt:
+  the weighted least-squares plane ``beta`` through the residuals ``h(x_k, y_k) - z_k``
+  (design ``A = [1, x - x_mean, y - y_mean]``, weights ``w_k = 1 / sigma_k^2`` times the
+  pseudo-Huber weight ``1 / sqrt(1 + r_k^2)`` of the detached residual) is penalised by its
+  Mahalanobis norm ``beta^T (C + s^2 I)^{-1} beta / 3`` with ``C = (A^T W A)^{-1}`` and a
+  systematic floor ``s`` (default 0.5 GSD). That is what photometry cannot fix; the individual
+  heights carry the localisation error of features matched under different suns (shading
+  features move with the illumination), about a GSD, which per-point anchoring
+  (``mode="points"``) imprints on the DEM, and the shift is partly common to all points, which
+  averaging does not remove (hence ``s``). Measured on the ``large`` preset at 120 s: LOLA alone
+  0.10 m MAE; with per-point tie points 0.53 m; with the plane but no floor 0.39 m.
 
 Heights compared are local ENU ``z`` (the height field's own coordinate), obtained from each
 point's body-fixed position, so the Moon's curvature is accounted for exactly.
@@ -70,6 +81,12 @@ class HeightAnchors:
         ``(N,)`` float32 horizontal standard deviation, normalised units.
     info:
         Counts of points given and kept, and why points were dropped.
+    mode:
+        ``"points"``: every point's standardised residual is penalised; ``"plane"``: only the
+        plane (datum and tilt) through the residuals is (see the module docstring).
+    systematic:
+        ``"plane"`` mode: a systematic standard deviation (normalised units) added to each plane
+        coefficient's, for errors common to all points that averaging does not remove.
     """
 
     kind: str
@@ -78,6 +95,8 @@ class HeightAnchors:
     sigma: torch.Tensor
     sigma_xy: torch.Tensor
     info: dict = field(default_factory=dict)
+    mode: str = "points"
+    systematic: float = 0.0
 
     def __len__(self) -> int:
         return int(self.z.shape[0])
@@ -87,13 +106,34 @@ class HeightAnchors:
         s = field_(self.xy, order=1)
         slope2 = (s.hx * s.hx + s.hy * s.hy).detach()
         sig = torch.sqrt(self.sigma * self.sigma + slope2 * self.sigma_xy * self.sigma_xy)
+        self._sigma_eff = sig
         return (s.h - self.z) / sig
 
     def loss(self, field_) -> torch.Tensor:
-        """Mean pseudo-Huber loss of the standardised residuals (0 for no anchors)."""
+        """The anchor loss (0 for no anchors): the mean pseudo-Huber loss of the standardised
+        residuals (``mode="points"``), or the Mahalanobis norm of their plane (``"plane"``)."""
         if len(self) == 0:
             return torch.zeros((), dtype=self.z.dtype)
-        return pseudo_huber(self.standardized_residuals(field_)).mean()
+        r = self.standardized_residuals(field_)
+        if self.mode == "points" or len(self) < 3:
+            return pseudo_huber(r).mean()
+        return self.plane_loss(r)
+
+    def plane_loss(self, r: torch.Tensor) -> torch.Tensor:
+        """``beta^T (A^T W A) beta / 3`` of the weighted plane through standardised residuals ``r``."""
+        w = 1.0 / torch.sqrt(1.0 + r.detach() ** 2)  # pseudo-Huber IRLS weights of the residuals
+        xy = self.xy - (w[:, None] * self.xy).sum(0) / w.sum()
+        scale = xy.abs().max().clamp_min(1e-6)
+        a = torch.cat([torch.ones_like(r)[:, None], xy / scale], dim=1)  # (N, 3)
+        # in units of sigma: r_k = (h - z)_k / sigma_k is fitted by (A_k / sigma_k) . beta
+        ad = a / self._sigma_eff.detach()[:, None]
+        normal = (ad * w[:, None]).T @ ad + 1e-9 * torch.eye(3, dtype=r.dtype)
+        beta = torch.linalg.solve(normal, (ad * w[:, None]).T @ r)
+        if self.systematic > 0:
+            # the plane's covariance plus the systematic floor on each coefficient
+            cov = torch.linalg.inv(normal) + (self.systematic ** 2) * torch.eye(3, dtype=r.dtype)
+            return (beta @ torch.linalg.solve(cov, beta)) / 3.0
+        return (beta @ normal @ beta) / 3.0
 
     @torch.no_grad()
     def residual_stats(self, field_, metres_per_unit: float) -> dict:
@@ -111,7 +151,8 @@ class HeightAnchors:
 
     def subset(self, mask) -> "HeightAnchors":
         m = torch.as_tensor(mask, dtype=torch.bool)
-        return HeightAnchors(self.kind, self.xy[m], self.z[m], self.sigma[m], self.sigma_xy[m], dict(self.info))
+        return HeightAnchors(self.kind, self.xy[m], self.z[m], self.sigma[m], self.sigma_xy[m], dict(self.info),
+                             self.mode, self.systematic)
 
 
 def _from_local(kind: str, enu: np.ndarray, sigma_m: np.ndarray, sigma_xy_m: np.ndarray, norm,
@@ -168,13 +209,15 @@ def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | 
 
 def tiepoint_anchors(points_body, reprojection_px, angle_deg, norm, *, gsd_m: float,
                      bounds_local=None, px_floor: float = 0.3, max_reprojection_px: float = 2.0,
-                     min_angle_deg: float = 3.0) -> HeightAnchors:
+                     min_angle_deg: float = 3.0, mode: str = "plane", systematic_gsd: float = 0.5) -> HeightAnchors:
     """Triangulated tie points (body-fixed metres) as height anchors.
 
     ``sigma = max(err_px, px_floor) * gsd_m / sin(angle)`` (the height uncertainty of rays
     meeting at ``angle``), ``sigma_xy = max(err_px, px_floor) * gsd_m``. Points with a
     reprojection error above ``max_reprojection_px`` or a triangulation angle below
-    ``min_angle_deg`` are dropped (their height is not worth anchoring to).
+    ``min_angle_deg`` are dropped (their height is not worth anchoring to). ``mode`` is the
+    anchor's loss (module docstring): ``"plane"`` (datum and tilt) or ``"points"``;
+    ``systematic_gsd`` the plane's systematic floor, in GSD.
 
     Parameters
     ----------
@@ -197,7 +240,12 @@ def tiepoint_anchors(points_body, reprojection_px, angle_deg, norm, *, gsd_m: fl
     pts = np.where(good[:, None], pts, np.nan)
     e = np.maximum(np.nan_to_num(err, nan=np.inf), px_floor) * float(gsd_m)
     sigma = e / np.maximum(np.sin(np.radians(np.nan_to_num(ang, nan=0.0))), math.sin(math.radians(min_angle_deg)))
+    if mode not in ("plane", "points"):
+        raise ConfigError(f"tie-point anchor mode must be 'plane' or 'points', got {mode!r}")
     enu = norm.frame.to_local(pts) if pts.size else np.zeros((0, 3))
     if bounds_local is None:
         bounds_local = (*norm.east, *norm.north)
-    return _from_local("tiepoints", enu, sigma, e, norm, bounds_local, info)
+    anc = _from_local("tiepoints", enu, sigma, e, norm, bounds_local, info)
+    anc.mode = mode
+    anc.systematic = float(systematic_gsd) * float(gsd_m) / float(norm.scale)
+    return anc

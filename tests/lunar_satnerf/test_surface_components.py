@@ -393,6 +393,29 @@ def test_tiepoint_anchor_weights(tiny_norm):
     np.testing.assert_allclose(sig, [0.5 * 2.0 / 0.5, 0.3 * 2.0 / 0.5], rtol=1e-5)
 
 
+def test_plane_mode_anchors_the_datum_not_the_scatter():
+    """Tie points in plane mode: a common offset is penalised, zero-mean scatter is not, and the
+    systematic floor bounds how hard a small common offset pulls."""
+    from lunar_satnerf.surface.anchors import HeightAnchors
+
+    g = torch.Generator().manual_seed(0)
+    n = 200
+    xy = torch.rand(n, 2, generator=g) * 1.6 - 0.8
+    z = 0.1 + torch.randn(n, generator=g) * 0.02
+    anc = HeightAnchors("tiepoints", xy, z, torch.full((n,), 0.02), torch.zeros(n), mode="plane")
+    hf = HeightField(BOX, [4, 8], h0=0.1)
+    at_truth = float(anc.loss(hf).detach())
+    hf.set_datum(0.1 + 3 * 0.02 / math.sqrt(n))  # a 3-sigma offset of the mean
+    shifted = float(anc.loss(hf).detach())
+    assert at_truth < 2.0 and shifted > at_truth + 1.0
+    points = HeightAnchors("tiepoints", xy, z, torch.full((n,), 0.02), torch.zeros(n), mode="points")
+    hf.set_datum(0.1)
+    assert float(points.loss(hf).detach()) > 0.5  # per-point mode pays for the scatter
+    floored = HeightAnchors("tiepoints", xy, z, torch.full((n,), 0.02), torch.zeros(n), mode="plane", systematic=0.05)
+    hf.set_datum(0.1 + 3 * 0.02 / math.sqrt(n))
+    assert float(floored.loss(hf).detach()) < 0.1 * shifted
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.floats(-40, 40), st.floats(-40, 40), st.floats(-30, 30))
 def test_lola_round_trip_property(e, n, u):

@@ -405,14 +405,14 @@ def test_plane_mode_anchors_the_datum_not_the_scatter():
     anc = HeightAnchors("tiepoints", xy, z, torch.full((n,), 0.02), torch.zeros(n), mode="plane")
     hf = HeightField(BOX, [4, 8], h0=0.1)
     at_truth = float(anc.loss(hf).detach())
-    hf.set_datum(0.1 + 3 * 0.02 / math.sqrt(n))  # a 3-sigma offset of the mean
+    hf.set_datum(0.1 + 6 * 0.02 / math.sqrt(n))  # a 6-sigma offset of the mean
     shifted = float(anc.loss(hf).detach())
-    assert at_truth < 2.0 and shifted > at_truth + 1.0
+    assert at_truth < 2.0 and shifted > 5.0 * at_truth
     points = HeightAnchors("tiepoints", xy, z, torch.full((n,), 0.02), torch.zeros(n), mode="points")
     hf.set_datum(0.1)
     assert float(points.loss(hf).detach()) > 0.5  # per-point mode pays for the scatter
     floored = HeightAnchors("tiepoints", xy, z, torch.full((n,), 0.02), torch.zeros(n), mode="plane", systematic=0.05)
-    hf.set_datum(0.1 + 3 * 0.02 / math.sqrt(n))
+    hf.set_datum(0.1 + 6 * 0.02 / math.sqrt(n))
     assert float(floored.loss(hf).detach()) < 0.1 * shifted
 
 

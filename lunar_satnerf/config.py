@@ -78,6 +78,8 @@ class EncodingConfig:
     planar_base_resolution: int = _f(16, "cells per box side of the coarsest planar level")
     planar_max_resolution: int = _f(512, "cells per box side of the finest planar level")
     height_frequencies: int = _f(6, "octaves of the positional encoding of height beside the planar grid")
+    coarse_to_fine: float = _f(0.0, "share of the training budget over which the encoding's frequencies / grid "
+                                    "levels open, coarsest first (BARF-style); 0 opens them all at once")
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,9 @@ class SamplingConfig:
     n_coarse: int = _f(48, "stratified samples per ray")
     n_fine: int = _f(32, "importance samples per ray (hierarchical sampler)")
     perturb: bool = _f(True, "jitter samples inside their intervals while training")
-    opaque_floor: bool = _f(True, "stop the light left at the bottom of the altitude slab (terrain is opaque)")
+    opaque_floor: bool = _f(False, "give the light left at the bottom of the altitude slab the last sample's "
+                                   "radiance; off: such a floor lets the field paint the images on the slab's "
+                                   "bottom instead of building a surface (depth always counts it at the bottom)")
     occupancy_resolution: tuple = _f((64, 64, 32), "cells (east, north, up) of the occupancy grid")
     occupancy_threshold: float = _f(0.01, "opacity per sample step below which a cell counts as empty")
     occupancy_update_every: int = _f(16, "training steps between occupancy-grid refreshes")
@@ -125,6 +129,8 @@ class TrainConfig:
     grid_lr_scale: float = _f(4.0, "learning-rate multiplier of grid-encoding tables")
     adam_eps: float = _f(1e-12, "epsilon of Adam (small, as grid tables need)")
     grad_clip: float = _f(0.0, "clip the gradient norm to this value (0: off)")
+    distortion_weight: float = _f(0.0, "weight of the mip-NeRF 360 distortion loss, which gathers each ray's "
+                                        "rendering weights into one compact interval (0: off)")
     log_every: int = _f(25, "steps between history records / progress-bar updates")
     checkpoint_every: int = _f(500, "steps between checkpoints (when a checkpoint path is given)")
     max_rays_per_image: int = _f(0, "use at most this many random pixels of each image (0: all)")
@@ -146,6 +152,9 @@ class DensityOptions:
     beta_min: float = _f(0.05, "floor of the per-ray uncertainty beta (satnerf)")
     image_embedding: int = _f(4, "size of the per-image embedding of the uncertainty head (satnerf)")
     normal_eps: float = _f(1e-6, "floor of the density-gradient norm when a normal is taken from it")
+    ground_prior: float = _f(10.0, "initial gain g of the learnable flat-ground term g (z_mid - z) / thickness "
+                                   "added to the raw density, so training starts from a soft ground at mid-slab "
+                                   "(0: off)")
 
 
 #: the sections of a configuration, in order
@@ -339,8 +348,11 @@ def _validate(cfg: FieldConfig) -> None:
     if len(cfg.sampling.occupancy_resolution) != 3 or min(cfg.sampling.occupancy_resolution) < 1:
         raise ConfigError(f"occupancy_resolution must be three positive integers, got "
                           f"{cfg.sampling.occupancy_resolution}")
-    if cfg.train.grad_clip < 0:
-        raise ConfigError(f"grad_clip must be >= 0, got {cfg.train.grad_clip}")
+    if cfg.train.grad_clip < 0 or cfg.train.distortion_weight < 0:
+        raise ConfigError(f"grad_clip and distortion_weight must be >= 0, got {cfg.train.grad_clip}, "
+                          f"{cfg.train.distortion_weight}")
+    if not 0.0 <= cfg.encoding.coarse_to_fine <= 1.0:
+        raise ConfigError(f"coarse_to_fine must lie in [0, 1], got {cfg.encoding.coarse_to_fine}")
 
 
 def make_config(model: str = "snerf", quality: str = "standard", **overrides) -> FieldConfig:

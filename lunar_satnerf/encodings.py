@@ -20,6 +20,12 @@ most ``T`` vertices is indexed densely, others by the spatial hash
 ``(i * 1) xor (j * 2654435761) xor (k * 805459861) mod T`` (the primes of the Instant-NGP
 paper, section 3); table entries start uniform in ``[-1e-4, 1e-4]``.
 
+Coarse to fine: :meth:`set_progress` (``a`` in [0, 1]) scales band ``k`` of ``B`` bands (the
+frequencies of ``pe``, the levels of the grids, the Fourier features by increasing frequency)
+by ``w_k = (1 - cos(pi clamp(a B - k, 0, 1))) / 2`` (BARF, Lin et al. 2021, eq. 14), the first
+band always fully open, so training starts smooth and sharpens. The value is a buffer, saved with
+the model; a fresh encoding is fully open (``a = 1``).
+
 >>> import torch
 >>> enc = PositionalEncoding(n_frequencies=2)
 >>> enc.out_dim
@@ -45,6 +51,7 @@ __all__ = [
     "PlanarGrid",
     "IdentityEncoding",
     "frequency_encoding",
+    "band_weights",
     "make_encoding",
     "ENCODINGS",
 ]
@@ -76,23 +83,49 @@ class UnitBox(nn.Module):
         return (x - self.lo) * self.inv_size
 
 
-def frequency_encoding(p: torch.Tensor, n_frequencies: int, include_input: bool = True) -> torch.Tensor:
+def band_weights(alpha: torch.Tensor, n_bands: int) -> torch.Tensor:
+    """BARF's window ``(1 - cos(pi clamp(alpha n - k, 0, 1))) / 2`` for ``k < n``; band 0 is 1."""
+    k = torch.arange(n_bands, dtype=alpha.dtype, device=alpha.device)
+    w = 0.5 * (1.0 - torch.cos(math.pi * torch.clamp(alpha * n_bands - k, 0.0, 1.0)))
+    return torch.where(k == 0, torch.ones_like(w), w)
+
+
+class _CoarseToFine(nn.Module):
+    """Mixin: a persistent ``alpha`` buffer (1 = all bands open) and :meth:`set_progress`."""
+
+    def _init_progress(self):
+        self.register_buffer("alpha", torch.ones(()))
+
+    def set_progress(self, alpha: float) -> None:
+        """Open the bands up to ``alpha`` in [0, 1] (see the module docstring)."""
+        self.alpha.fill_(min(max(float(alpha), 0.0), 1.0))
+
+    @property
+    def fully_open(self) -> bool:
+        return bool(self.alpha >= 1.0)
+
+
+def frequency_encoding(p: torch.Tensor, n_frequencies: int, include_input: bool = True,
+                       weights: torch.Tensor | None = None) -> torch.Tensor:
     """``[p, sin(2^k pi p), cos(2^k pi p)]`` for ``k < n_frequencies``, over the last axis.
 
     ``p`` ``(..., D)`` -> ``(..., D (include_input + 2 n_frequencies))``, sines of all
-    frequencies first, then cosines.
+    frequencies first, then cosines; ``weights`` ``(n_frequencies,)`` scale each frequency.
     """
     if n_frequencies == 0:
         return p if include_input else p[..., :0]
     freqs = (2.0 ** torch.arange(n_frequencies, dtype=p.dtype, device=p.device)) * math.pi
-    ang = (p[..., None, :] * freqs[:, None]).flatten(-2)
-    parts = [torch.sin(ang), torch.cos(ang)]
+    ang = p[..., None, :] * freqs[:, None]
+    sin, cos = torch.sin(ang), torch.cos(ang)
+    if weights is not None:
+        sin, cos = sin * weights[:, None], cos * weights[:, None]
+    parts = [sin.flatten(-2), cos.flatten(-2)]
     if include_input:
         parts.insert(0, p)
     return torch.cat(parts, dim=-1)
 
 
-class PositionalEncoding(nn.Module):
+class PositionalEncoding(_CoarseToFine):
     """NeRF positional encoding of ``p = 2u - 1`` with ``n_frequencies`` octaves.
 
     ``out_dim = 3 (include_input + 2 n_frequencies)``.
@@ -105,12 +138,14 @@ class PositionalEncoding(nn.Module):
         self.n_frequencies = int(n_frequencies)
         self.include_input = bool(include_input)
         self.out_dim = in_dim * (int(include_input) + 2 * self.n_frequencies)
+        self._init_progress()
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
-        return frequency_encoding(2.0 * u - 1.0, self.n_frequencies, self.include_input)
+        w = None if self.fully_open or self.n_frequencies == 0 else band_weights(self.alpha, self.n_frequencies)
+        return frequency_encoding(2.0 * u - 1.0, self.n_frequencies, self.include_input, w)
 
 
-class FourierFeatures(nn.Module):
+class FourierFeatures(_CoarseToFine):
     """Gaussian random Fourier features ``[cos(2 pi B u), sin(2 pi B u)]`` of ``u`` in [0, 1]^3.
 
     ``B`` ``(n_features, 3)`` has i.i.d. ``N(0, sigma^2)`` entries drawn from a generator seeded
@@ -124,13 +159,20 @@ class FourierFeatures(nn.Module):
         if n_features < 1 or not sigma > 0:
             raise ConfigError(f"rff_features must be >= 1 and rff_sigma > 0, got {n_features}, {sigma}")
         g = torch.Generator().manual_seed(int(seed))
-        self.register_buffer("B", torch.randn(int(n_features), in_dim, generator=g) * float(sigma))
+        B = torch.randn(int(n_features), in_dim, generator=g) * float(sigma)
+        # sorted by frequency, so coarse to fine opens the low frequencies first
+        self.register_buffer("B", B[torch.argsort(B.norm(dim=-1))])
         self.include_input = bool(include_input)
         self.out_dim = 2 * int(n_features) + (in_dim if include_input else 0)
+        self._init_progress()
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         ang = (2.0 * math.pi) * (u @ self.B.T)
-        parts = [torch.cos(ang), torch.sin(ang)]
+        cos, sin = torch.cos(ang), torch.sin(ang)
+        if not self.fully_open:
+            w = band_weights(self.alpha, self.B.shape[0])
+            cos, sin = cos * w, sin * w
+        parts = [cos, sin]
         if self.include_input:
             parts.insert(0, 2.0 * u - 1.0)
         return torch.cat(parts, dim=-1)
@@ -146,7 +188,7 @@ def _level_resolutions(levels: int, base: int, finest: int) -> list[int]:
     return [int(math.floor(base * b**lvl + 1e-9)) for lvl in range(levels)]
 
 
-class HashGrid(nn.Module):
+class HashGrid(_CoarseToFine):
     """Multi-resolution hash encoding (Instant-NGP), trilinear, plain PyTorch.
 
     Parameters
@@ -184,6 +226,7 @@ class HashGrid(nn.Module):
         self.register_buffer("offset", torch.tensor(offsets[:-1], dtype=torch.int64), persistent=False)
         g = torch.Generator().manual_seed(int(seed))
         self.table = nn.Parameter((torch.rand(offsets[-1], int(features), generator=g) * 2.0 - 1.0) * 1e-4)
+        self._init_progress()
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         n = u.shape[0]
@@ -215,10 +258,13 @@ class HashGrid(nn.Module):
             n * self.levels, 1, 8)
         # index_select's backward is a scatter-add (no sort, unlike embedding's)
         vals = self.table.index_select(0, idx.reshape(-1)).reshape(n * self.levels, 8, self.features)
-        return torch.bmm(weight, vals).reshape(n, self.out_dim)
+        out = torch.bmm(weight, vals).reshape(n, self.levels, self.features)
+        if not self.fully_open:
+            out = out * band_weights(self.alpha, self.levels)[:, None]
+        return out.reshape(n, self.out_dim)
 
 
-class PlanarGrid(nn.Module):
+class PlanarGrid(_CoarseToFine):
     """Dense multi-resolution grids over (east, north) plus a positional encoding of height.
 
     Level ``l`` is an ``(N_l + 1)^2`` grid of ``features`` values sampled bilinearly at
@@ -248,6 +294,7 @@ class PlanarGrid(nn.Module):
         self.register_buffer("stride", torch.tensor([n + 1 for n in res], dtype=torch.int64), persistent=False)
         self.register_buffer("offset", torch.tensor(offsets[:-1], dtype=torch.int64), persistent=False)
         self.table = nn.Parameter(torch.randn(offsets[-1], self.features, generator=g) * 1e-4)
+        self._init_progress()
 
     def planar_features(self, uv: torch.Tensor) -> torch.Tensor:
         """Bilinear features ``(N, L F)`` of lateral unit coordinates ``uv`` ``(N, 2)``."""
@@ -266,20 +313,27 @@ class PlanarGrid(nn.Module):
         weight = (wx[:, :, :, None] * wy[:, :, None, :]).reshape(n, self.levels, 4)
         weight = weight.reshape(n * self.levels, 1, 4)
         vals = self.table.index_select(0, idx.reshape(-1)).reshape(n * self.levels, 4, self.features)
-        return torch.bmm(weight, vals).reshape(n, self.levels * self.features)
+        out = torch.bmm(weight, vals).reshape(n, self.levels, self.features)
+        if not self.fully_open:
+            out = out * band_weights(self.alpha, self.levels)[:, None]
+        return out.reshape(n, self.levels * self.features)
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         lateral = self.planar_features(u[:, :2])
-        z = frequency_encoding(2.0 * u[:, 2:3] - 1.0, self.height_frequencies, include_input=True)
+        hw = None
+        if not self.fully_open and self.height_frequencies:
+            hw = band_weights(self.alpha, self.height_frequencies)
+        z = frequency_encoding(2.0 * u[:, 2:3] - 1.0, self.height_frequencies, include_input=True, weights=hw)
         return torch.cat([lateral, z], dim=-1)
 
 
-class IdentityEncoding(nn.Module):
+class IdentityEncoding(_CoarseToFine):
     """No encoding: ``p = 2u - 1`` (``out_dim = 3``), for Gaussian-activated MLPs."""
 
     def __init__(self, in_dim: int = 3):
         super().__init__()
         self.out_dim = in_dim
+        self._init_progress()
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         return 2.0 * u - 1.0

@@ -14,14 +14,16 @@ as 0), and (Max 1995; Mildenhall et al. 2020, eq. 3)
 densities up to 1e6 and more, zero-length intervals and empty rays give finite values and
 gradients (``exp`` of a large negative number is 0, not NaN).
 
-With ``opaque_floor`` the light that passes every interval, ``T_S = e^{-sum tau}``, is stopped by
-an opaque floor at the far end ``e_S`` (the bottom of the altitude slab: terrain is opaque), with
-the last sample's channels. ``opacity`` is always ``1 - T_S``, the field's own opacity, so a
-floor-terminated ray reports how little the field explains it.
+The light that passes every interval, ``T_S = e^{-sum tau}`` (the ``floor`` weight), ends at the
+far edge ``e_S`` (the bottom of the altitude slab: terrain is opaque) for the depth statistics,
+always. Only with ``opaque_floor`` does it also take the last sample's channels: a floor of any
+colour lets a field paint the images onto the slab's bottom instead of building a surface, so
+training leaves it off and rays the field does not stop render darker. ``opacity`` is always
+``1 - T_S``, the field's own opacity.
 
-Outputs per ray: every channel's weighted sum, expected depth
-``d = sum w_i t_i (+ T_S e_S)``, the depth variance ``sum w_i (t_i - d)^2 (+ ...)`` (the depth
-spread of the weights: the uncertainty layer), ``opacity`` and the weights themselves.
+Outputs per ray: every channel's weighted sum, expected depth ``d = sum w_i t_i + T_S e_S``, the
+depth variance ``sum w_i (t_i - d)^2 + T_S (e_S - d)^2`` (the depth spread of the weights: the
+uncertainty layer), ``opacity`` and the weights themselves.
 :func:`quantile_depth` gives the depth where the accumulated weight crosses a level (0.5: the
 median, the "depth at opacity 0.5").
 
@@ -46,6 +48,7 @@ __all__ = [
     "composite",
     "Composite",
     "quantile_depth",
+    "distortion_loss",
     "RayBatch",
     "evaluate_samples",
     "render_rays",
@@ -57,8 +60,9 @@ def weights_from_density(sigma: torch.Tensor, edges: torch.Tensor, opaque_floor:
     """Rendering weights of densities ``sigma`` ``(R, S)`` on intervals ``edges`` ``(R, S + 1)``.
 
     Returns ``(weights (R, S), transmittance (R, S), floor (R,))``: ``transmittance[:, i]`` is
-    ``T_i`` (light reaching interval ``i``) and ``floor`` the weight of the opaque floor
-    (``T_S`` if ``opaque_floor`` else zeros).
+    ``T_i`` (light reaching interval ``i``) and ``floor`` the light left after the last interval,
+    ``T_S``. ``opaque_floor`` is accepted for symmetry with :func:`composite` and changes nothing
+    here.
     """
     if sigma.shape[-1] + 1 != edges.shape[-1] or sigma.shape[:-1] != edges.shape[:-1]:
         raise ConfigError(f"sigma {tuple(sigma.shape)} needs edges of shape {(*sigma.shape[:-1], sigma.shape[-1] + 1)}, "
@@ -70,7 +74,7 @@ def weights_from_density(sigma: torch.Tensor, edges: torch.Tensor, opaque_floor:
     trans = torch.exp(-torch.cat([torch.zeros_like(csum[..., :1]), csum[..., :-1]], dim=-1))
     alpha = -torch.expm1(-tau)
     weights = trans * alpha
-    floor = torch.exp(-csum[..., -1]) if opaque_floor else torch.zeros_like(csum[..., -1])
+    floor = torch.exp(-csum[..., -1])
     return weights, trans, floor
 
 
@@ -89,7 +93,7 @@ class Composite:
     weights, transmittance:
         ``(R, S)``.
     floor:
-        ``(R,)`` the opaque floor's weight (0 without a floor).
+        ``(R,)`` the light left after the last interval, ``T_S``, placed at the far edge.
     t, edges:
         ``(R, S)`` sample parameters and ``(R, S + 1)`` interval edges.
     samples:
@@ -126,8 +130,8 @@ def composite(sigma: torch.Tensor, edges: torch.Tensor, t: torch.Tensor, channel
     channels:
         name -> ``(R, S)`` or ``(R, S, C)`` per-sample values (radiance, albedo, ...).
     opaque_floor:
-        Stop the light left after the last interval at ``edges[:, -1]`` with the last
-        sample's channel values.
+        Give the light left after the last interval the last sample's channel values (it
+        always counts at ``edges[:, -1]`` for the depth).
 
     Returns
     -------
@@ -145,7 +149,7 @@ def composite(sigma: torch.Tensor, edges: torch.Tensor, t: torch.Tensor, channel
     far = edges[..., -1]
     depth = (w * t).sum(-1) + floor * far
     depth_var = (w * (t - depth[..., None]) ** 2).sum(-1) + floor * (far - depth) ** 2
-    opacity = 1.0 - torch.exp(-(sigma.clamp_min(0.0) * (edges[..., 1:] - edges[..., :-1]).clamp_min(0.0)).sum(-1))
+    opacity = 1.0 - floor
     return Composite(channels=out, depth=depth, depth_var=depth_var, opacity=opacity, weights=w,
                      transmittance=trans, floor=floor, t=t, edges=edges)
 
@@ -171,6 +175,32 @@ def quantile_depth(weights: torch.Tensor, edges: torch.Tensor, level: float = 0.
     frac = ((level - p_i) / w_i.clamp_min(1e-12)).clamp(0.0, 1.0)
     out = e0 + frac * (e1 - e0)
     return torch.where(crossed.any(-1), out, edges[..., -1])
+
+
+def distortion_loss(weights: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
+    """mip-NeRF 360's distortion loss (Barron et al. 2022, eq. 15), mean over rays.
+
+    With interval midpoints ``m_i`` and lengths ``l_i`` in the ray's own ``[0, 1]`` parameter
+    (``s = (t - e_0) / (e_S - e_0)``, so the loss does not depend on the scene's size),
+
+    .. math::
+
+        \\mathcal L = \\sum_{i,j} w_i w_j |m_i - m_j| + \\tfrac13 \\sum_i w_i^2 l_i ,
+
+    evaluated in O(S) as ``2 sum_i w_i (m_i W_i - M_i) + ...`` with the exclusive prefix sums
+    ``W_i = sum_{j<i} w_j`` and ``M_i = sum_{j<i} w_j m_j``. It is small when each ray's weight
+    sits in one short interval (a surface) and large for weight spread along the ray (fog).
+    """
+    span = (edges[..., -1:] - edges[..., :1]).clamp_min(1e-12)
+    s = (edges - edges[..., :1]) / span
+    mid = 0.5 * (s[..., 1:] + s[..., :-1])
+    length = (s[..., 1:] - s[..., :-1]).clamp_min(0.0)
+    wm = weights * mid
+    w_before = torch.cumsum(weights, -1) - weights
+    wm_before = torch.cumsum(wm, -1) - wm
+    cross = 2.0 * torch.sum(weights * (mid * w_before - wm_before), -1)
+    own = torch.sum(weights * weights * length, -1) / 3.0
+    return torch.mean(cross + own)
 
 
 @dataclass

@@ -6,7 +6,7 @@
 The loop: every step draws ``batch_rays`` rays uniformly across all training pixels (one
 seeded :class:`torch.Generator` draws the batch, the sample jitter, the importance samples and
 the occupancy refreshes), renders them, and takes one Adam step on the model's photometric loss
-plus its auxiliary terms. The learning rate warms up linearly for ``lr_warmup`` steps and then
+plus its auxiliary terms (and the distortion loss, when ``distortion_weight`` > 0). The learning rate warms up linearly for ``lr_warmup`` steps and then
 decays exponentially from ``lr`` to ``lr_final`` over the budget: ``lr(p) = lr (lr_final /
 lr)^p`` with ``p`` the share of the budget used, ``max(step / iters, seconds / max_seconds)``.
 
@@ -45,7 +45,7 @@ from .config import FieldConfig, make_config
 from .errors import ConfigError, SatNerfError
 from .models.base import FieldModel, LossContext, SceneInfo
 from .models.registry import build_model
-from .render import RayBatch, render_chunked
+from .render import RayBatch, distortion_loss, render_chunked
 
 __all__ = ["train_field", "TrainedField", "load_field", "FORMAT_NAME", "FORMAT_VERSION", "learning_rate"]
 
@@ -573,6 +573,8 @@ def train_field(dataset_dir, model: str = "snerf", *, max_seconds: float | None 
                 ctx = LossContext(step=step, total=total_iters or 0, rays=batch, result=result, target=target,
                                   scene=field_.scene, render=render_fn, generator=gen)
                 aux = net.auxiliary_losses(ctx)
+                if cfg.train.distortion_weight > 0:
+                    aux["distortion"] = cfg.train.distortion_weight * distortion_loss(result.weights, result.edges)
                 total = loss + sum(aux.values()) if aux else loss
                 opt.zero_grad(set_to_none=True)
                 if torch.isfinite(total):

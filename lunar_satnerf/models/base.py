@@ -19,7 +19,9 @@ height-field issue) is one class plus one line in :mod:`lunar_satnerf.models.reg
   anchors), given a :class:`LossContext`;
 * :meth:`FieldModel.height_at` - for explicit height fields, heights ``(P,)`` of lateral
   points ``(P, 2)`` (products then skip depth rendering); ``None`` for density fields;
-* :meth:`FieldModel.on_step` - called before each training step (coarse-to-fine schedules).
+* :meth:`FieldModel.on_step` - ``on_step(step, progress)`` before each training step, with
+  ``progress`` in [0, 1] the share of the budget used (steps or seconds, whichever is further):
+  coarse-to-fine schedules.
 
 Builders have the signature ``build(config, scene, anchors) -> FieldModel`` with
 ``config`` a :class:`~lunar_satnerf.config.FieldConfig`, ``scene`` a :class:`SceneInfo` and
@@ -214,8 +216,8 @@ class FieldModel(nn.Module, abc.ABC):
         """Heights ``(P,)`` (normalised ``z``) of lateral points ``xy`` ``(P, 2)``, or ``None``."""
         return None
 
-    def on_step(self, step: int, total: int) -> None:
-        """Called before each training step."""
+    def on_step(self, step: int, progress: float) -> None:
+        """Called before each training step with the share of the budget used."""
 
     def uses_occupancy(self) -> bool:
         """Whether the default renderer should keep an occupancy grid for this model."""

@@ -7,6 +7,13 @@ softplus or a clamped truncated exp, and ``thickness`` the altitude slab's thick
 normalised units, so a raw output of 0 gives an optical depth of order 1 across the slab for
 any scene size.
 
+Flat-ground start (``options.ground_prior = g0``): the raw density gets a term
+``g (z_mid - z) / thickness`` with a learnable gain ``g`` (initially ``g0``), ``z_mid`` the middle
+of the altitude slab: training starts from a soft ground half-way down the slab, with upward
+normals, instead of from a uniform fog that puts every ray's light on the slab's floor. It is
+the terrain analogue of the sphere initialisation of SDF networks (Atzmon & Lipman 2020); the
+MLP reshapes it from the first step.
+
 Physically shaded option (``options.shading`` a reflectance model name): the surface normal is
 ``n = -grad r / |grad r|`` (density grows into the ground; ``r`` and ``sigma`` share their level
 sets, and ``r`` has no vanishing softplus factor), taken by automatic differentiation in the
@@ -24,6 +31,7 @@ import abc
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from ..activations import MLP
 from ..encodings import UnitBox, frequency_encoding, make_encoding
@@ -74,12 +82,21 @@ class DensityField(FieldModel):
         lo, hi = scene.box
         self.box = UnitBox(lo, hi)
         self.encoding = make_encoding(config.encoding, seed=config.seed)
+        if config.encoding.coarse_to_fine > 0:
+            self.encoding.set_progress(0.0)
         self.trunk = MLP(self.encoding.out_dim, net.hidden, net.layers, 1 + net.feature_dim, net.activation,
                          net.gaussian_scale, skips=net.skips)
         if net.density_activation not in ("softplus", "trunc_exp"):
             raise ConfigError(f"density_activation must be softplus or trunc_exp, got {net.density_activation!r}")
         self.density_activation = net.density_activation
         self.register_buffer("inv_thickness", torch.tensor(1.0 / max(scene.slab_thickness, 1e-9)))
+        lo_h, hi_h = scene.normalization.altitude
+        mid = 0.5 * (lo_h + hi_h)
+        self.register_buffer("z_mid", torch.tensor(float((mid - scene.normalization.centre[2]) /
+                                                         scene.normalization.scale)))
+        self.use_ground_prior = float(opts.ground_prior) != 0.0
+        if self.use_ground_prior:
+            self.ground_gain = nn.Parameter(torch.tensor(float(opts.ground_prior)))
         self.shading = opts.shading
         self.physical = opts.shading != "learned"
         if self.physical:
@@ -88,10 +105,19 @@ class DensityField(FieldModel):
             check_model(opts.shading)
         self.normal_eps = float(opts.normal_eps)
 
+    def on_step(self, step: int, progress: float) -> None:
+        """Coarse to fine: open the encoding's bands over ``coarse_to_fine`` of the budget."""
+        c2f = self.config.encoding.coarse_to_fine
+        if c2f > 0:
+            self.encoding.set_progress(progress / c2f)
+
     # ---- density -------------------------------------------------------------------------
     def _trunk(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.trunk(self.encoding(self.box(x)))
-        return out[:, 0], out[:, 1:]
+        raw = out[:, 0]
+        if self.use_ground_prior:
+            raw = raw + self.ground_gain * (self.z_mid - x[:, 2]) * self.inv_thickness
+        return raw, out[:, 1:]
 
     def _activate(self, raw: torch.Tensor) -> torch.Tensor:
         g = F.softplus(raw) if self.density_activation == "softplus" else trunc_exp(raw)

@@ -139,3 +139,28 @@ def test_gaussian_activation_and_mlp():
     # Gaussian initialisation keeps units off the flat tails: activations vary across inputs
     h = mlp.act(mlp.linears[0](torch.rand(256, 3) * 2 - 1))
     assert float(h.std(0).mean()) > 0.05
+
+
+def test_coarse_to_fine_opens_bands_in_order():
+    from lunar_satnerf.encodings import band_weights
+
+    w = band_weights(torch.tensor(0.5), 4)
+    torch.testing.assert_close(w, torch.tensor([1.0, 1.0, 0.0, 0.0]))
+    w = band_weights(torch.tensor(0.375), 4)  # half-way into band 1
+    torch.testing.assert_close(w, torch.tensor([1.0, 0.5, 0.0, 0.0]))
+    u = torch.rand(6, 3)
+    for enc in (PositionalEncoding(4), FourierFeatures(8), HashGrid(4, 2, 10, 2, 16), PlanarGrid(3, 2, 4, 16, 3)):
+        with torch.no_grad():
+            for p in enc.parameters():
+                p.normal_()
+        full = enc(u)
+        enc.set_progress(0.0)
+        coarse = enc(u)
+        assert not torch.allclose(full, coarse)
+        enc.set_progress(1.0)
+        torch.testing.assert_close(enc(u), full)
+        assert "alpha" in enc.state_dict()
+    pe = PositionalEncoding(4)
+    pe.set_progress(0.0)
+    out = pe(u)
+    assert torch.all(out[:, 3 + 3:3 + 12] == 0)  # only the first octave's sines are left

@@ -62,9 +62,8 @@ def test_huge_densities_zero_intervals_and_empty_rays_stay_finite():
         assert float(out.weights[0, 0]) == pytest.approx(1.0)     # the first dense interval absorbs all
         assert float(out.opacity[2]) == 0.0                        # empty ray: zero-length intervals
         assert float(out.weights[1, 0]) == 0.0 and float(out.weights[1, 1]) == 0.0  # delta = 0 means no mass
-        if floor:
-            total = out.weights.sum(-1) + out.floor
-            torch.testing.assert_close(total, torch.ones(4))
+        total = out.weights.sum(-1) + out.floor
+        torch.testing.assert_close(total, torch.ones(4))
 
 
 def test_opaque_floor_gives_the_rest_to_the_far_edge():
@@ -74,6 +73,8 @@ def test_opaque_floor_gives_the_rest_to_the_far_edge():
     out = composite(sigma, edges, t, {"radiance": torch.tensor([[0.1, 0.2, 0.3, 0.4]])}, opaque_floor=True)
     assert float(out.depth) == pytest.approx(1.0) and float(out.channels["radiance"]) == pytest.approx(0.4)
     assert float(out.opacity) == 0.0 and float(out.floor) == pytest.approx(1.0)
+    dark = composite(sigma, edges, t, {"radiance": torch.tensor([[0.1, 0.2, 0.3, 0.4]])})
+    assert float(dark.depth) == pytest.approx(1.0) and float(dark.channels["radiance"]) == 0.0
 
 
 def test_quantile_depth_hand_worked():
@@ -179,3 +180,22 @@ def test_rendered_depth_of_an_analytic_plane(sampler):
     if sampler == "occupancy":
         # the empty cells above the plane (half of each ray) were skipped
         assert field.calls <= 0.5 * 32 * 64 + 2 * 32
+
+
+def test_distortion_loss_matches_the_quadratic_form():
+    from lunar_satnerf.render import distortion_loss
+
+    torch.manual_seed(3)
+    edges, _ = _edges(5, 7)
+    w = torch.rand(5, 7, dtype=torch.float64)
+    s = (edges - edges[:, :1]) / (edges[:, -1:] - edges[:, :1])
+    m = 0.5 * (s[:, 1:] + s[:, :-1])
+    brute = (w[:, :, None] * w[:, None, :] * (m[:, :, None] - m[:, None, :]).abs()).sum((1, 2))
+    brute = brute + (w * w * (s[:, 1:] - s[:, :-1])).sum(-1) / 3
+    torch.testing.assert_close(distortion_loss(w, edges), brute.mean(), **F64)
+    # a single spike costs less than the same weight spread along the ray
+    spike = torch.zeros(1, 7, dtype=torch.float64)
+    spike[0, 3] = 1.0
+    flat = torch.full((1, 7), 1 / 7, dtype=torch.float64)
+    e = torch.linspace(0, 1, 8, dtype=torch.float64)[None]
+    assert float(distortion_loss(spike, e)) < float(distortion_loss(flat, e))

@@ -125,3 +125,12 @@ def test_hard_cases_stay_finite_for_200_steps(case, tmp_path, tiny):
     assert len(field.history) == 10 and "solar_T" in field.history[-1]
     dem = field.extract_dem(min_opacity=0.0)
     assert np.isfinite(dem.heights).all()
+
+
+def test_coarse_to_fine_and_distortion_loss_in_training(tiny_dataset, tiny):
+    seen = []
+    field = train_field(tiny_dataset, "snerf", iters=20, progress=False, coarse_to_fine=0.5, distortion_weight=0.01,
+                        callback=lambda rec, f: seen.append(float(f.model.encoding.alpha)), **tiny)
+    assert seen[0] < 0.5 and seen[-1] == 1.0 and seen == sorted(seen)
+    assert "distortion" in field.history[-1] and field.history[-1]["distortion"] > 0
+    _finite_run(field)

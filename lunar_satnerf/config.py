@@ -152,9 +152,10 @@ class DensityOptions:
     beta_min: float = _f(0.05, "floor of the per-ray uncertainty beta (satnerf)")
     image_embedding: int = _f(4, "size of the per-image embedding of the uncertainty head (satnerf)")
     normal_eps: float = _f(1e-6, "floor of the density-gradient norm when a normal is taken from it")
-    ground_prior: float = _f(10.0, "initial gain g of the learnable flat-ground term g (z_mid - z) / thickness "
-                                   "added to the raw density, so training starts from a soft ground at mid-slab "
-                                   "(0: off)")
+    ground_prior: float = _f(30.0, "initial gain g of the learnable flat-ground term g (z_0 - z) / thickness "
+                                   "added to the raw density, so training starts from a soft ground at the "
+                                   "altimetry datum (mid-slab without altimetry); 30 gave 6.5 m DEM MAE on "
+                                   "large where 10 gave 9.8 m (plane 7.9 m) in the same 240 s (0: off)")
 
 
 #: the sections of a configuration, in order

@@ -8,8 +8,13 @@ normalised units, so a raw output of 0 gives an optical depth of order 1 across 
 any scene size.
 
 Flat-ground start (``options.ground_prior = g0``): the raw density gets a term
-``g (z_mid - z) / thickness`` with a learnable gain ``g`` (initially ``g0``), ``z_mid`` the middle
-of the altitude slab: training starts from a soft ground half-way down the slab, with upward
+``g (z_0 - z) / thickness`` with a learnable gain ``g`` (initially ``g0``), ``z_0`` the middle
+of the altitude slab, or the median height of the dataset's altimetry shots where it has any
+(LOLA fixes the datum far better than the slab's middle, which is a margin choice). The term's
+zero is raised by the depth ``d`` at which the prior alone reaches an optical depth of ln 2
+(:func:`prior_median_depth`; 0.33 of the slab for ``g0 = 10``, 0.21 for 30, with softplus), so the
+rendered (median) surface starts *at* that height, not ``d`` below it: training starts from a
+soft ground at the datum, with upward
 normals, instead of from a uniform fog that puts every ray's light on the slab's floor. It is
 the terrain analogue of the sphere initialisation of SDF networks (Atzmon & Lipman 2020); the
 MLP reshapes it from the first step.
@@ -28,6 +33,7 @@ the normals (a second-order pass, about 2-3x the cost of a plain step).
 from __future__ import annotations
 
 import abc
+import math
 
 import torch
 import torch.nn.functional as F
@@ -68,6 +74,30 @@ def encode_direction(d: torch.Tensor, n_frequencies: int) -> torch.Tensor:
     return frequency_encoding(d, n_frequencies, include_input=True)
 
 
+def prior_median_depth(gain: float, activation: str = "softplus") -> float:
+    """Depth ``U`` below the ground term's zero, in slab thicknesses, where the flat-ground prior
+    ``sigma(u) = act(gain u) / thickness`` alone reaches an optical depth of ln 2 from above.
+
+    ``tau(U) = (1/gain) int_{-inf}^{gain U} act(v) dv``: for ``trunc_exp`` ``exp(gain U) / gain``,
+    solved in closed form; for softplus the integral is the dilogarithm ``-Li2(-e^V)`` (scipy's
+    ``spence``), inverted by bisection on [-40, 50] / gain.
+    """
+    target = math.log(2.0) * gain
+    if activation == "trunc_exp":
+        return math.log(target) / gain
+    from scipy.special import spence
+
+    def integral(v_hi: float) -> float:
+        # int_{-inf}^{V} log(1 + e^v) dv = -Li2(-e^V), and Li2(z) = spence(1 - z)
+        return float(-spence(1.0 + math.exp(v_hi)))
+
+    lo, hi = -40.0, 50.0
+    for _ in range(80):
+        m = 0.5 * (lo + hi)
+        lo, hi = (m, hi) if integral(m) < target else (lo, m)
+    return 0.5 * (lo + hi) / gain
+
+
 class DensityField(FieldModel):
     """Encoding + MLP trunk -> density and features; subclasses add heads in :meth:`shade`.
 
@@ -92,8 +122,16 @@ class DensityField(FieldModel):
         self.register_buffer("inv_thickness", torch.tensor(1.0 / max(scene.slab_thickness, 1e-9)))
         lo_h, hi_h = scene.normalization.altitude
         mid = 0.5 * (lo_h + hi_h)
-        self.register_buffer("z_mid", torch.tensor(float((mid - scene.normalization.centre[2]) /
-                                                         scene.normalization.scale)))
+        z_ground = float((mid - scene.normalization.centre[2]) / scene.normalization.scale)
+        if float(opts.ground_prior) != 0.0 and scene.dataset is not None:
+            from ..surface.anchors import dataset_altimetry_datum
+
+            lola = dataset_altimetry_datum(scene.dataset, scene.normalization)
+            z_ground = z_ground if lola is None else lola
+        if float(opts.ground_prior) != 0.0:
+            z_ground += prior_median_depth(float(opts.ground_prior), net.density_activation) * scene.slab_thickness
+        # a buffer: a field rebuilt from its state dict gets the trained run's ground back
+        self.register_buffer("z_mid", torch.tensor(z_ground))
         self.use_ground_prior = float(opts.ground_prior) != 0.0
         if self.use_ground_prior:
             self.ground_gain = nn.Parameter(torch.tensor(float(opts.ground_prior)))

@@ -207,6 +207,24 @@ def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | 
                        bounds_local, {"given": int(lon.size)})
 
 
+def dataset_altimetry_datum(dataset, norm) -> float | None:
+    """Median normalised height of the dataset's usable altimetry shots inside the scene, or
+    ``None`` when it lists none (a datum for fields that start from a flat ground)."""
+    if dataset is None or not getattr(dataset, "altimetry", None):
+        return None
+    from dem.altimetry import read_altimetry
+
+    lon, lat, hgt = [], [], []
+    for path in dataset.altimetry:
+        shots = read_altimetry(path, body=dataset.body)
+        ok = shots.usable()
+        lon.append(shots.lon[ok])
+        lat.append(shots.lat[ok])
+        hgt.append(shots.height_m[ok])
+    anc = lola_anchors(np.concatenate(lon), np.concatenate(lat), np.concatenate(hgt), norm)
+    return anc.median_height() if len(anc) else None
+
+
 def tiepoint_anchors(points_body, reprojection_px, angle_deg, norm, *, gsd_m: float,
                      bounds_local=None, px_floor: float = 0.3, max_reprojection_px: float = 2.0,
                      min_angle_deg: float = 3.0, mode: str = "plane", systematic_gsd: float = 0.5) -> HeightAnchors:

@@ -12,6 +12,9 @@ from .common import add_common, emit, prepare_out_dir, progress_enabled
 #: (under 5 minutes on a 2-core machine); see docs/benchmarks/accuracy-vs-time.md
 DEMO_SCENE = {"preset": "large", "views": 6, "size": 160, "seed": 0}
 DEMO_BUILD = {"model": "surface", "quality": "standard", "max_seconds": 150.0}
+#: the demo's goals (issue 8): total seconds, and DEM MAE against truth in ground sample distances
+GOAL_SECONDS = 300.0
+GOAL_MAE_GSD = 1.0
 
 EXAMPLES = """examples:
   lunar-dem demo --out demo_out
@@ -39,10 +42,25 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     return p
 
 
+def goals(sim_seconds: float, report: dict, gsd_m: float) -> dict:
+    """The demo's two goals, measured: ``{name: (value, limit, met)}``."""
+    total = sim_seconds + float(report["timings"].get("total", sum(report["timings"].values())))
+    out = {"seconds": (total, GOAL_SECONDS, total < GOAL_SECONDS)}
+    t = report.get("truth") or {}
+    if t.get("n"):
+        mae_gsd = t["mae"] / gsd_m
+        out["mae_gsd"] = (mae_gsd, GOAL_MAE_GSD, mae_gsd < GOAL_MAE_GSD)
+    return out
+
+
 def summary_table(sim_seconds: float, report: dict, gsd_m: float) -> str:
     """The demo's printed table."""
     rows = [("stage seconds", "  ".join(f"{k} {v:.1f}" for k, v in {"simulate": sim_seconds,
                                                                     **report["timings"]}.items()))]
+    g = goals(sim_seconds, report, gsd_m)
+    rows.append(("goal: under 5 min", f"{g['seconds'][0]:.0f} s  " + ("met" if g["seconds"][2] else "MISSED")))
+    if "mae_gsd" in g:
+        rows.append(("goal: MAE < 1 GSD", f"{g['mae_gsd'][0]:.2f} GSD  " + ("met" if g["mae_gsd"][2] else "MISSED")))
     t = report.get("truth") or {}
     if t.get("n"):
         rows += [("DEM vs truth MAE", f"{t['mae']:.3f} m  ({t['mae'] / gsd_m:.2f} GSD; GSD {gsd_m:.2f} m)"),
@@ -75,6 +93,7 @@ def run(args) -> int:
                    progress=progress_enabled(args))
     gsd = load_dataset(dataset).gsd_m
     table = summary_table(sim_seconds, report, gsd)
+    met = {k: {"value": v, "limit": lim, "met": ok} for k, (v, lim, ok) in goals(sim_seconds, report, gsd).items()}
     emit(args, {"dataset": str(Path(dataset)), "build": str(out / "build"), "simulate_seconds": sim_seconds,
-                "report": report}, table)
+                "goals": met, "report": report}, table)
     return 0

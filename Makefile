@@ -16,6 +16,8 @@ $(STAMP): setup.cfg pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -e '.[test]'
+	# rpcm is a reference in the RPC tests only; its srtm4 dependency needs C headers, so no deps
+	$(PY) -m pip install --quiet --no-deps rpcm==1.4.10 geojson==3.3.0
 	touch $(STAMP)
 
 # One BLAS/OpenMP thread per test worker: on a shared 2-core machine threaded thin products

@@ -17,7 +17,7 @@ same name, is ``dem.hillshade`` (import the module as ``from dem.hillshade impor
 
 from __future__ import annotations
 
-import importlib
+from cameras.lazy import lazy_exports
 
 _EXPORTS = {
     # errors
@@ -75,17 +75,7 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'dem' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals(), extra=__all__)
 
 
 # ``dem.hillshade`` is both a submodule and a function; binding the function now means a later

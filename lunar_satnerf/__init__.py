@@ -5,7 +5,7 @@ Public names are imported on first use so ``import lunar_satnerf`` does not load
 
 from __future__ import annotations
 
-import importlib
+from cameras.lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -32,14 +32,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
 
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'lunar_satnerf' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals(), extra=__all__)

@@ -47,15 +47,21 @@ __all__ = [
     "make_config",
     "describe_fields",
     "SECTIONS",
+    "option_field",
 ]
 
 
-def _f(default, doc: str, choices=None):
-    """A dataclass field with its documentation (and allowed values) as metadata."""
+def option_field(default, doc: str, choices=None):
+    """A dataclass field with its documentation (and allowed values) as metadata: every config
+    section and model-options class declares its fields with it, so ``describe_fields`` and the
+    CLI's help can list them."""
     meta = {"doc": doc}
     if choices is not None:
         meta["choices"] = tuple(choices)
     return field(default=default, metadata=meta)
+
+
+_f = option_field
 
 
 @dataclass(frozen=True)

@@ -57,17 +57,18 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import nn
 
+from ..config import option_field as _f
 from ..errors import ConfigError
 from ..photometry import REFLECTANCE_MODELS
 from ..render import Composite, composite
 from ..surface.ambient import AmbientRaster, one_bounce_irradiance, patch_geometry
-from ..surface.anchors import HeightAnchors, lola_anchors, tiepoint_anchors
+from ..surface.anchors import HeightAnchors, dataset_altimetry_shots, lola_anchors, tiepoint_anchors
 from ..surface.density import band_sections, first_crossing, section_optical_depth
 from ..surface.heightfield import FeatureField, HeightField, coarse_to_fine_weights, pyramid_resolutions
 from ..surface.shading import direct_reflectance, surface_normal
@@ -78,13 +79,6 @@ __all__ = ["SurfaceOptions", "SurfaceField", "build_surface", "ANCHOR_NAMES"]
 
 #: the anchors the model knows, in the default order
 ANCHOR_NAMES = ("tiepoints", "lola")
-
-
-def _f(default, doc: str, choices=None):
-    meta = {"doc": doc}
-    if choices is not None:
-        meta["choices"] = tuple(choices)
-    return field(default=default, metadata=meta)
 
 
 @dataclass(frozen=True)
@@ -614,17 +608,7 @@ def _dataset_lola(dataset, norm, opts: SurfaceOptions):
     """LOLA anchors from the dataset's altimetry files, or ``(None, reason)``."""
     if not dataset.altimetry:
         return None, "the dataset lists no altimetry files"
-    from dem.altimetry import read_altimetry
-
-    lon, lat, hgt = [], [], []
-    for path in dataset.altimetry:
-        shots = read_altimetry(path, body=dataset.body)
-        ok = shots.usable()
-        lon.append(shots.lon[ok])
-        lat.append(shots.lat[ok])
-        hgt.append(shots.height_m[ok])
-    anc = lola_anchors(np.concatenate(lon), np.concatenate(lat), np.concatenate(hgt), norm,
-                       gsd_m=dataset.gsd_m, gsd_floor=opts.anchor_gsd_floor)
+    anc = lola_anchors(*dataset_altimetry_shots(dataset), norm, gsd_m=dataset.gsd_m, gsd_floor=opts.anchor_gsd_floor)
     if len(anc) == 0:
         return None, f"none of the {anc.info.get('given', 0)} altimetry shots falls inside the scene's bounds"
     return anc, None

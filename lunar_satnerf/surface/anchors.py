@@ -207,21 +207,26 @@ def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | 
                        bounds_local, {"given": int(lon.size)})
 
 
-def dataset_altimetry_datum(dataset, norm) -> float | None:
-    """Median normalised height of the dataset's usable altimetry shots inside the scene, or
-    ``None`` when it lists none (a datum for fields that start from a flat ground)."""
-    if dataset is None or not getattr(dataset, "altimetry", None):
-        return None
+def dataset_altimetry_shots(dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(lon, lat, height_m)`` of the usable shots of every altimetry file the dataset lists."""
     from dem.altimetry import read_altimetry
 
-    lon, lat, hgt = [], [], []
-    for path in dataset.altimetry:
+    lon, lat, hgt = [np.zeros(0)], [np.zeros(0)], [np.zeros(0)]
+    for path in getattr(dataset, "altimetry", None) or ():
         shots = read_altimetry(path, body=dataset.body)
         ok = shots.usable()
         lon.append(shots.lon[ok])
         lat.append(shots.lat[ok])
         hgt.append(shots.height_m[ok])
-    anc = lola_anchors(np.concatenate(lon), np.concatenate(lat), np.concatenate(hgt), norm)
+    return np.concatenate(lon), np.concatenate(lat), np.concatenate(hgt)
+
+
+def dataset_altimetry_datum(dataset, norm) -> float | None:
+    """Median normalised height of the dataset's usable altimetry shots inside the scene, or
+    ``None`` when it has none (a datum for fields that start from a flat ground)."""
+    if dataset is None or not getattr(dataset, "altimetry", None):
+        return None
+    anc = lola_anchors(*dataset_altimetry_shots(dataset), norm)
     return anc.median_height() if len(anc) else None
 
 

@@ -16,6 +16,10 @@ Writes ``docs/benchmarks/accuracy-vs-time.md``, ``accuracy-vs-time.png`` and
 
     .venv/bin/python benchmarks/accuracy_vs_time.py            # the full grid
     .venv/bin/python benchmarks/accuracy_vs_time.py --quick    # a smoke run, minutes
+
+Every build's row is also kept in ``WORK/rows/`` as JSON, so the grid can be split over
+processes (one torch thread each, ``--threads 1``, separate ``--work`` folders, disjoint
+``--models``) and the report written from all of them with ``--collect WORK_A,WORK_B``.
 """
 
 from __future__ import annotations
@@ -140,6 +144,9 @@ def write_markdown(results: dict, meta: dict, docs: Path) -> Path:
         "![accuracy vs time](accuracy-vs-time.png)",
         "",
     ]
+    if meta.get("collected_from"):
+        lines[4:4] = [f"The grid ran as {len(meta['collected_from'])} process(es) side by side (one torch thread "
+                      "each, disjoint models); the seconds are each build's own, and the total is their sum.", ""]
     for preset, res in results.items():
         sc = res["scene"]
         lines += [
@@ -185,8 +192,36 @@ def readme_block(results: dict, meta: dict) -> str:
             plane = None if r["plane_mae"] is None else r["plane_mae"] / gsd
             lines.append(f"| {preset} | {r['model']} | {r['quality']} | {r['timings'].get('total', 0):.0f} | "
                          f"{fmt(r['mae_gsd'])} | {fmt(r['nmad_gsd'])} | {fmt(plane)} | {fmt(r['psnr'])} |")
+    lines += ["", "Which setting to choose, from these measurements:", ""]
+    for preset, res in results.items():
+        lines.append(f"- `{preset}`: " + choice(res["rows"]))
     lines += ["", "![accuracy vs time](docs/benchmarks/accuracy-vs-time.png)", "", README_END]
     return "\n".join(lines)
+
+
+def choice(rows: list[dict]) -> str:
+    """The most accurate row and the quickest row within one GSD, as build options."""
+    ok = [r for r in rows if r.get("mae_gsd") is not None]
+    if not ok:
+        return "no build produced a DEM to score"
+
+    def opts(r):
+        return (f"`--model {r['model']} --quality {r['quality']}` ({fmt(r['mae_gsd'])} GSD MAE, "
+                f"{r['timings'].get('total', 0):.0f} s)")
+
+    best = min(ok, key=lambda r: r["mae_gsd"])
+    text = f"most accurate {opts(best)}"
+    within = [r for r in ok if r["mae_gsd"] < 1.0]
+    if within:
+        quick = min(within, key=lambda r: r["timings"].get("total", 0))
+        if quick is not best:
+            text += f"; quickest within one GSD {opts(quick)}"
+    else:
+        text += "; no build came within one GSD"
+    dens = [r for r in ok if r["model"] != "surface"]
+    if dens:
+        text += f"; best density field {opts(min(dens, key=lambda r: r['mae_gsd']))}"
+    return text + "."
 
 
 def update_readme(results: dict, meta: dict, readme: Path) -> bool:
@@ -251,7 +286,17 @@ def main(argv=None) -> int:
     p.add_argument("--work", default=str(ROOT / "bench_out" / "accuracy_vs_time"), help="scratch folder")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--docs", default=str(DOCS), help="where the table, plot and JSON go")
+    p.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
+    p.add_argument("--collect", default="",
+                   help="comma-separated work folders: write the report from their saved rows, train nothing")
     args = p.parse_args(argv)
+    if args.threads > 0:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    if args.collect:
+        results, meta = collect([Path(w) for w in args.collect.split(",") if w], args.presets.split(","))
+        return write_outputs(results, meta, Path(args.docs), quick=False)
     caps = dict(zip(QUALITIES, (float(s) for s in args.seconds.split(","))))
     scenes = {k: dict(SCENES[k]) for k in args.presets.split(",")}
     if args.quick:
@@ -269,23 +314,60 @@ def main(argv=None) -> int:
         print(f"[{preset}] simulated in {sim_s:.1f} s (GSD {gsd:.3g} m)", flush=True)
         ba = time_bundle_adjust(dataset, work)
         print(f"[{preset}] bundle adjustment: {ba}", flush=True)
+        saved = work / "rows"
+        saved.mkdir(exist_ok=True)
+        scene_info = {"scene": {**sc, "gsd_m": gsd, "simulate_s": sim_s}, "bundle_adjust": ba,
+                      "machine": machine(), "caps_s": caps}
+        (saved / f"{preset}__scene.json").write_text(json.dumps(scene_info, indent=1) + "\n")
         rows = []
         for model in args.models.split(","):
             for quality in args.qualities.split(","):
                 row = build_one(dataset, work, model, quality, caps[quality], args.seed)
                 rows.append(row)
+                (saved / f"{preset}__{model}__{quality}.json").write_text(json.dumps(row, indent=1) + "\n")
                 print(f"[{preset}] {model:9s} {quality:8s} {row['timings']['total']:7.1f} s  MAE {fmt(row['mae'], 3)} m "
                       f"({fmt(row['mae_gsd'])} GSD)  plane {fmt(row['plane_mae'], 3)} m  PSNR {fmt(row['psnr'])}",
                       flush=True)
         results[preset] = {"scene": {**sc, "gsd_m": gsd, "simulate_s": sim_s}, "bundle_adjust": ba, "rows": rows}
     meta = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
             "total_s": time.perf_counter() - t_all, "caps_s": caps, "quick": args.quick}
-    docs = Path(args.docs)
+    return write_outputs(results, meta, Path(args.docs), quick=args.quick)
+
+
+def collect(works: list[Path], presets: list[str]) -> tuple[dict, dict]:
+    """Results and meta assembled from the rows saved in the work folders ``works``."""
+    results: dict = {}
+    machines, caps, wall = set(), {}, 0.0
+    for preset in presets:
+        rows, info = [], None
+        for w in works:
+            f = w / "rows" / f"{preset}__scene.json"
+            if info is None and f.is_file():
+                info = json.loads(f.read_text())
+            for r in sorted((w / "rows").glob(f"{preset}__*__*.json")):
+                rows.append(json.loads(r.read_text()))
+        if info is None or not rows:
+            continue
+        order = {m: i for i, m in enumerate(MODELS)}
+        rows.sort(key=lambda r: (order.get(r["model"], 99), QUALITIES.index(r["quality"])))
+        machines.add(info["machine"])
+        caps.update(info["caps_s"])
+        wall += sum(r["wall_s"] for r in rows)
+        results[preset] = {"scene": info["scene"], "bundle_adjust": info["bundle_adjust"], "rows": rows}
+    if not results:
+        raise SystemExit(f"no saved rows for presets {presets} under {[str(w) for w in works]}")
+    meta = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "machine": "; ".join(sorted(machines)),
+            "total_s": wall, "caps_s": caps, "quick": False,
+            "collected_from": [str(w) for w in works]}
+    return results, meta
+
+
+def write_outputs(results: dict, meta: dict, docs: Path, quick: bool) -> int:
     docs.mkdir(parents=True, exist_ok=True)
     (docs / "accuracy-vs-time.json").write_text(json.dumps({"meta": meta, "results": results}, indent=1) + "\n")
     print(write_markdown(results, meta, docs))
     print(plot(results, docs))
-    if not args.quick and Path(args.docs).resolve() == DOCS.resolve():
+    if not quick and docs.resolve() == DOCS.resolve():
         print("README updated" if update_readme(results, meta, ROOT / "README.md") else "README has no markers")
     return 0
 

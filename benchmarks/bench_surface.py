@@ -302,6 +302,9 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     p.add_argument("--cache", default=str(ROOT / "bench_out" / "surface"), help="simulated scenes and raw results")
     p.add_argument("--out", default=str(DOCS / "surface.md"))
+    p.add_argument("--merge", action="store_true",
+                   help="keep the scenes of the cache's earlier results.json that this run does not train, and "
+                        "report them all (each scene's models still come from one run)")
     args = p.parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -321,6 +324,16 @@ def main(argv=None) -> int:
     extras = {"load": os.getloadavg()[0], "density": extras_density}
     all_results, gsd = {}, {}
     polar_field = None
+    if args.merge and (cache / "results.json").is_file():
+        kept = {k: v for k, v in json.loads((cache / "results.json").read_text()).items()
+                if k not in args.scenes.split(",")}
+        for scene, per_model in kept.items():
+            all_results[scene] = per_model
+            gsd[scene] = load_dataset(simulate_scene(scene, cache)).gsd_m
+            for label in per_model:
+                if " (density: " in label:
+                    name = label.split(" (density: ")[0]
+                    extras_density.setdefault(name, DENSITY_CONFIGS[name])
     for scene in args.scenes.split(","):
         ds_dir = simulate_scene(scene, cache)
         gsd[scene] = load_dataset(ds_dir).gsd_m

@@ -62,6 +62,11 @@ CONFIGS = {
                        "batch_rays": 512}),
 }
 
+#: configurations whose held-out view is not rendered for PSNR: the 8 x 512 MLP evaluates ~2k
+#: samples/s on one core, so one 128 x 128 test view (128 samples per ray) would take ~15 minutes
+#: per snapshot; their DEMs (37 x 37 cells) are still scored
+NO_TEST_RENDER = {"satnerf-baseline"}
+
 #: throughput cases: name -> (encoding overrides, MLP overrides)
 THROUGHPUT = {
     "pe 8x512 (baseline)": {"kind": "pe", "hidden": 512, "layers": 8, "skips": (4,)},
@@ -171,7 +176,7 @@ def accuracy_run(dataset_dir: Path, scorer: DemScorer, name: str, model: str, ov
             t_mark = marks.pop(0)
             dem = field.extract_dem(min_opacity=0.0)
             s = scorer.score(dem)
-            ev = field.evaluate("test")
+            ev = field.evaluate("test") if name not in NO_TEST_RENDER else {"psnr": float("nan")}
             row = {"config": name, "time_s": t_mark, "seconds": rec["seconds"], "iter": rec["iter"],
                    "train_psnr": rec["psnr"], "test_psnr": ev["psnr"], **s}
             rows.append(row)
@@ -274,7 +279,9 @@ def write_report(out: Path, meta: dict, thr: list[dict], acc: dict, png: Path | 
     lines += ["", "## Accuracy against training time", "",
               "DEM error against the simulated truth DEM (`lunar_satnerf.scoring.TruthScorer`, DEM minus truth, metres) "
               "with the MAE of the best-fit plane to the truth beside it: a DEM that does not beat the plane has "
-              "learned no terrain. PSNR of the held-out views (peak = the 99.9th percentile of the training I/F).", ""]
+              "learned no terrain. PSNR of the held-out views (peak = the 99.9th percentile of the training I/F); "
+              "`nan` for " + ", ".join(f"`{c}`" for c in sorted(NO_TEST_RENDER)) + ", whose test view is not "
+              "rendered (about 15 minutes per snapshot on one core).", ""]
     if png is not None:
         lines += [f"![accuracy against time]({png.name})", ""]
     for preset, rows in acc.items():
@@ -361,7 +368,19 @@ def main(argv=None) -> int:
         print("throughput:", flush=True)
         thr = throughput(simulate_preset(meta["throughput_preset"], args.data, args.views, args.size), args.steps,
                          args.repeats, args.batch)
-    acc = {}
+    acc: dict = {}
+    shadow_rows: list = []
+
+    def save():
+        """Write the report from what has been measured so far (a long run can be read as it goes)."""
+        png = None
+        if acc:
+            png = args.out / "field_accuracy.png"
+            plot(acc, png)
+        (args.out / "field.json").write_text(json.dumps({"meta": meta, "throughput": thr, "accuracy": acc,
+                                                         "shadow_free": shadow_rows}, indent=1, default=float))
+        return write_report(args.out / "field.md", meta, thr, acc, png, shadow_rows)
+
     if not args.skip_accuracy:
         for preset in presets:
             path = simulate_preset(preset, args.data, args.views, args.size)
@@ -371,7 +390,7 @@ def main(argv=None) -> int:
             for name in configs:
                 model, over = CONFIGS[name]
                 acc[preset] += accuracy_run(path, scorer, name, model, over, times, args.seed)
-    shadow_rows = []
+                save()
     if args.shadow_preset and args.shadow_configs:
         path = simulate_preset(args.shadow_preset, args.data, args.views, args.size)
         scorer = DemScorer(path)
@@ -380,14 +399,7 @@ def main(argv=None) -> int:
             model, over = CONFIGS[name]
             rows = accuracy_run(path, scorer, name, model, over, [max(times)], args.seed)
             shadow_rows += [{**r, "preset": args.shadow_preset} for r in rows if r.get("shadow_free")]
-    png = None
-    if acc:
-        png = args.out / "field_accuracy.png"
-        plot(acc, png)
-    report = write_report(args.out / "field.md", meta, thr, acc, png, shadow_rows)
-    (args.out / "field.json").write_text(json.dumps({"meta": meta, "throughput": thr, "accuracy": acc,
-                                                     "shadow_free": shadow_rows}, indent=1,
-                                                    default=float))
+    report = save()
     print(f"wrote {report}")
     return 0
 

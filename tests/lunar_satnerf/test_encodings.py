@@ -67,11 +67,19 @@ def test_hash_grid_interpolates_linear_functions_exactly_on_dense_levels():
 def test_hash_grid_is_continuous_and_differentiable():
     g = HashGrid(levels=4, features=2, log2_size=10, base_resolution=3, max_resolution=40)
     with torch.no_grad():
-        g.table.normal_()
-    # continuity across a cell face of the finest level
-    x = torch.tensor([[10.0 / 40.0, 0.3, 0.6]])
-    eps = torch.tensor([[1e-5, 0.0, 0.0]])
-    assert float((g(x + eps) - g(x - eps)).abs().max().detach()) < 1e-3
+        g.table.normal_(generator=torch.Generator().manual_seed(0))
+    # continuity across a cell face of the finest level (float64): the jump shrinks with the step
+    # as a continuous function's does (a discontinuity would leave it at the step's size)
+    g_ref = HashGrid(levels=4, features=2, log2_size=10, base_resolution=3, max_resolution=40).double()
+    with torch.no_grad():
+        g_ref.table.copy_(g.table.double())
+    x = torch.tensor([[10.0 / 40.0, 0.3, 0.6]], dtype=torch.float64)
+
+    def jump(e):
+        d = torch.tensor([[e, 0.0, 0.0]], dtype=torch.float64)
+        return float((g_ref(x + d) - g_ref(x - d)).abs().max().detach())
+
+    assert jump(1e-6) < 0.2 * jump(1e-5) and jump(1e-5) < 1e-2
     # gradients reach only the table rows that were used
     g.zero_grad()
     g(torch.rand(5, 3)).sum().backward()

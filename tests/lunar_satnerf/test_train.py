@@ -77,10 +77,16 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_checkpoint(tiny_dataset, tiny, tmp_p
         if rec["iter"] == 10:
             os.kill(os.getpid(), signal.SIGINT)
 
-    field = train_field(tiny_dataset, "nerf", iters=200, progress=False, checkpoint=ckpt, callback=interrupt, **tiny)
+    # a shell that starts the tests in the background leaves SIGINT ignored; start from Python's own
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        field = train_field(tiny_dataset, "nerf", iters=200, progress=False, checkpoint=ckpt, callback=interrupt,
+                            **tiny)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler was restored
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert field.interrupted and 10 <= field.step < 200
     assert load_field(ckpt).step == field.step
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler was restored
 
 
 def test_budgets_progress_bar_and_errors(tiny_dataset, tiny):

@@ -11,7 +11,7 @@ from .common import add_common, emit, prepare_out_dir, progress_enabled
 #: the embedded default: the `large` crater field at a size that fits the demo's time goal
 #: (under 5 minutes on a 2-core machine); see docs/benchmarks/accuracy-vs-time.md
 DEMO_SCENE = {"preset": "large", "views": 6, "size": 160, "seed": 0}
-DEMO_BUILD = {"model": "surface", "quality": "standard", "max_seconds": 150.0}
+DEMO_BUILD = {"model": "surface", "quality": "standard", "max_seconds": 90.0}
 #: the demo's goals (issue 8): total seconds, and DEM MAE against truth in ground sample distances
 GOAL_SECONDS = 300.0
 GOAL_MAE_GSD = 1.0

@@ -126,6 +126,15 @@ def fmt(v, nd=2):
     return f"{v:.{nd}f}"
 
 
+def ba_text(ba: dict) -> str:
+    """The bundle-adjustment timing as a phrase (it can fail, or find no tie points)."""
+    if "error" in ba:
+        return f"{ba['seconds']:.1f} s, failed: {ba['error']}"
+    if ba.get("rms_before_px") is None or not ba.get("n_inliers"):
+        return f"{ba['seconds']:.1f} s, no tie points matched (views under different suns)"
+    return f"{ba['seconds']:.1f} s (RMS {ba['rms_before_px']:.2f} -> {ba['rms_after_px']:.2f} px, {ba['n_inliers']} inliers)"
+
+
 def write_markdown(results: dict, meta: dict, docs: Path) -> Path:
     lines = [
         "# What accuracy costs in time",
@@ -152,10 +161,7 @@ def write_markdown(results: dict, meta: dict, docs: Path) -> Path:
         lines += [
             f"## `{preset}`: {sc['views']} views of {sc['size']} px, GSD {sc['gsd_m']:.3g} m",
             "",
-            f"simulate: {sc['simulate_s']:.1f} s; bundle adjustment of the same views: "
-            + (f"{res['bundle_adjust']['seconds']:.1f} s (RMS {res['bundle_adjust']['rms_before_px']:.2f} -> "
-               f"{res['bundle_adjust']['rms_after_px']:.2f} px)" if "error" not in res["bundle_adjust"]
-               else f"{res['bundle_adjust']['seconds']:.1f} s, failed: {res['bundle_adjust']['error']}"),
+            f"simulate: {sc['simulate_s']:.1f} s; bundle adjustment of the same views: " + ba_text(res["bundle_adjust"]),
             "",
             "| model | quality | cap s | iters | train s | extract s | compare s | total s | MAE m | MAE GSD | NMAD m "
             "| NMAD GSD | plane MAE m | beats plane | lit MAE m | shadow MAE m | LOLA bias m | PSNR dB |",

@@ -94,13 +94,12 @@ def central(shape, share: float = 0.8):
 
 
 def flat_start(field, grid) -> np.ndarray:
-    """Heights (m) of the untrained field's surface: the anchors' plane of its proposal band."""
+    """Heights (m) of the untrained field's surface: the anchors' plane it starts on."""
     norm = field.normalization
-    band = field.model.proposal_sampler().band
     lon, lat = grid.lonlat()
     local = norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon))
     p = norm.to_normalized(local)
-    a, b, c = band.plane
+    a, b, c = (float(v) for v in field.model.start_plane)
     p[..., 2] = a + b * p[..., 0] + c * p[..., 1]
     return norm.heights(p)
 
@@ -120,7 +119,7 @@ def signed_distance_to_truth(dem, dataset) -> float:
     h = np.asarray(dem.heights, dtype=np.float64)
     ok = np.isfinite(h)
     pred = lonlat_to_xyz(lon[ok], lat[ok], h[ok], dataset.body)
-    return float(signed_distance(pred, pts, normals)["mean"])
+    return float(signed_distance(pred, pts, normals)["mean_signed"])
 
 
 # ---------------------------------------------------------------------------------------------

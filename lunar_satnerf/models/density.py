@@ -135,6 +135,9 @@ class DensityField(FieldModel):
     #: the depth at accumulated weight 0.5: robust to the light a soft surface lets through, which
     #: pulls the expected depth down (measured on ``large``: bias -0.7 m expected, -0.4 m median)
     dem_method = "median"
+    #: whether the model has a sun-visibility term (S-NeRF and its descendants); ``auto`` sun
+    #: visibility turns it on only for these
+    shadow_aware = False
 
     def __init__(self, config, scene: SceneInfo):
         super().__init__(config, scene)
@@ -161,6 +164,8 @@ class DensityField(FieldModel):
         # learnable coarse map when ground_cells > 0 (state: a rebuilt field gets it back)
         lo, hi = scene.box
         self.ground = CoarseGround((lo[0], hi[0], lo[1], hi[1]), (a + offset, b, c), opts.ground_cells)
+        #: the anchors' plane the rendered surface starts on (the flat start), ``(a, b, c)``
+        self.register_buffer("start_plane", torch.tensor([a, b, c], dtype=torch.float64))
         if self.use_ground_prior:
             self.ground_gain = nn.Parameter(torch.tensor(float(opts.ground_prior)))
         self.raw_scale = float(opts.raw_scale)
@@ -194,7 +199,7 @@ class DensityField(FieldModel):
         """``"geometric"``, ``"learned"`` or ``"off"`` (see the ``sun_visibility`` option)."""
         mode = opts.sun_visibility
         if mode == "auto":
-            if not scene.has_cast_shadows:
+            if not (self.shadow_aware and scene.has_cast_shadows):
                 return "off"
             return "geometric" if self.per_ray_normal else "learned"
         if mode == "geometric" and not self.per_ray_normal:
@@ -339,17 +344,19 @@ class DensityField(FieldModel):
     def sun_transmittance(self, x: torch.Tensor, sun: torch.Tensor, perturb: bool = False,
                           generator: torch.Generator | None = None) -> torch.Tensor:
         """Geometric sun visibility ``(R,)`` of points ``x`` ``(R, 3)``: ``exp(-int sigma)`` of the
-        density along the ray toward the Sun, from ``shadow_offset_gsd`` GSDs off the point to
-        where the ray leaves the scene box, with ``shadow_samples`` (jittered) samples. Its
-        gradient reaches the density of the occluders: cast shadows shape the geometry."""
+        density along the ray toward the Sun from ``shadow_offset_gsd`` GSDs above the point (a
+        soft surface would otherwise shadow itself, most under a low Sun) to where the ray leaves
+        the scene box, with ``shadow_samples`` (jittered) samples. Its gradient reaches the
+        density of the occluders: cast shadows shape the geometry."""
         opts = self.config.options
         n = int(opts.shadow_samples)
-        start = float(opts.shadow_offset_gsd) * float(self.scene.gsd_m or 0.0) / self.scene.normalization.scale
+        lift = float(opts.shadow_offset_gsd) * float(self.scene.gsd_m or 0.0) / self.scene.normalization.scale
+        x = x + torch.tensor([0.0, 0.0, lift], dtype=x.dtype, device=x.device)
         lo, hi = (torch.as_tensor(v, dtype=x.dtype, device=x.device) for v in self.scene.box)
         safe = torch.where(sun.abs() < 1e-9, torch.full_like(sun, 1e-9), sun)
-        t_exit = torch.where(safe > 0, (hi - x) / safe, (lo - x) / safe).amin(-1).clamp_min(start + 1e-6)
+        t_exit = torch.where(safe > 0, (hi - x) / safe, (lo - x) / safe).amin(-1).clamp_min(1e-6)
         k = torch.arange(n + 1, dtype=x.dtype, device=x.device) / n
-        edges = start + (t_exit[:, None] - start) * k
+        edges = t_exit[:, None] * k
         if perturb:
             u = torch.rand((x.shape[0], n), generator=generator, dtype=x.dtype, device=x.device)
         else:

@@ -84,15 +84,17 @@ class SatNeRF(SNeRF):
         return scale * (data + logb), {"mse": err2.mean().detach(), "beta": beta.mean().detach()}
 
     def auxiliary_losses(self, ctx: LossContext) -> dict:
+        """S-NeRF's losses (proposal, depth) and the solar correction of a learned visibility head."""
+        losses = super().auxiliary_losses(ctx)
         opts = self.config.options
         lam = float(opts.solar_weight)
         if lam <= 0 or not self.use_visibility:
-            return {}
+            return losses
         k = max(1, int(round(len(ctx.rays) * float(opts.solar_fraction))))
         sel = ctx.rays.select(slice(0, k))  # batches are drawn at random: the first k are a random subset
         sc = solar_correction_rays(ctx.scene, sel, ctx.result.depth[:k])
         if len(sc) == 0:
-            return {}
+            return losses
         comp = ctx.render(sc, opaque_floor=False, n_coarse=self.config.sampling.solar_samples, n_fine=0,
                           occupancy=None)
         vis = comp.samples["visibility"]
@@ -102,7 +104,7 @@ class SatNeRF(SNeRF):
         term_w = torch.mean(1.0 - torch.sum(w * vis, dim=-1))
         # relative to the data term as in Sat-NeRF (its data term is scaled by 2 beta_min^2 here)
         lam = lam * 2.0 * self.beta_min * self.beta_min
-        return {"solar_T": lam / 3.0 * term_t, "solar_w": lam / 3.0 * term_w}
+        return {**losses, "solar_T": lam / 3.0 * term_t, "solar_w": lam / 3.0 * term_w}
 
 
 def build_satnerf(config, scene: SceneInfo) -> SatNeRF:

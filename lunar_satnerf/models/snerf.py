@@ -42,6 +42,7 @@ class SNeRF(DensityField):
     """S-NeRF on any encoding (see the module docstring)."""
 
     has_sun_terms = True
+    shadow_aware = True
 
     def __init__(self, config, scene: SceneInfo):
         super().__init__(config, scene)

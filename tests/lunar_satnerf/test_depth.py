@@ -98,3 +98,17 @@ def test_anchor_edges_bracket_the_target_inside_the_segment():
     assert e.shape == (2, 7)
     torch.testing.assert_close(e[0], torch.linspace(0.05, 0.35, 7))
     assert float(e[1].max()) == 1.0 and torch.all(e[:, 1:] >= e[:, :-1])
+
+
+@pytest.mark.parametrize("model", ["snerf", "satnerf"])
+def test_every_density_model_trains_its_proposal_and_its_depth_term(model, shots_dataset, tiny):
+    """Sat-NeRF adds its solar correction to S-NeRF's losses, it does not replace them (it once did:
+    its proposal never learned and its surface drifted 6.6 m above the truth on ``large``)."""
+    from lunar_satnerf import train_field
+
+    over = dict(tiny, batch_rays=64, n_samples=8, proposal_samples=(12,), depth_rays=16)
+    field = train_field(shots_dataset, model, iters=3, progress=False, sun_visibility="on", **over)
+    assert {"proposal", "depth"} <= set(field.history[-1])
+    assert all(math.isfinite(field.history[-1][k]) for k in ("proposal", "depth"))
+    if model == "satnerf":
+        assert {"solar_T", "solar_w"} <= set(field.history[-1])

@@ -87,13 +87,17 @@ def test_normal_from_density_gradient_is_exact_for_a_plane(tiny):
 
 
 def test_sun_visibility_follows_the_declared_effects(tiny):
-    on = build_model(make_config("snerf", "draft", **tiny), _scene(("cast_shadows",)))
-    off = build_model(make_config("snerf", "draft", **tiny), _scene(()))
-    real = build_model(make_config("snerf", "draft", **tiny), _scene(None))
-    forced = build_model(make_config("snerf", "draft", sun_visibility="on", **tiny), _scene(()))
-    assert on.use_visibility and not off.use_visibility and real.use_visibility and forced.use_visibility
-    out = off(*_inputs())
-    torch.testing.assert_close(out["visibility"], torch.ones(11))
+    def mode(effects, **over):
+        return build_model(make_config("snerf", "draft", **over, **tiny), _scene(effects)).visibility_mode
+
+    # physically shaded (the default): geometric where shadows are declared, or nothing is
+    assert (mode(("cast_shadows",)), mode(()), mode(None)) == ("geometric", "off", "geometric")
+    # learned radiance: S-NeRF's learned head, also when asked for on a scene without shadows
+    assert (mode(("cast_shadows",), shading="learned"), mode((), shading="learned")) == ("learned", "off")
+    forced = build_model(make_config("snerf", "draft", sun_visibility="on", shading="learned", **tiny), _scene(()))
+    assert forced.use_visibility
+    off = build_model(make_config("snerf", "draft", shading="learned", **tiny), _scene(()))
+    assert not off.use_visibility and "visibility" not in off(*_inputs())
 
 
 def test_shadow_free_render_is_at_least_as_bright(tiny):
@@ -204,7 +208,7 @@ def test_geometric_sun_visibility_is_the_transmittance_toward_the_sun(tiny):
     gradient reaches the occluder's density (cast shadows shape the geometry)."""
     scene = _scene()
     scene.gsd_m = 1.0
-    net = build_model(make_config("nerf", "draft", shadow_offset_gsd=0.0, shadow_samples=64, **tiny), scene)
+    net = build_model(make_config("snerf", "draft", shadow_offset_gsd=0.0, shadow_samples=64, **tiny), scene)
     assert net.visibility_mode == "geometric"
     dens = torch.nn.Parameter(torch.tensor(200.0))
 
@@ -216,10 +220,14 @@ def test_geometric_sun_visibility_is_the_transmittance_toward_the_sun(tiny):
     sun = torch.nn.functional.normalize(torch.tensor([[1.0, 0.0, 0.5]]), dim=-1).expand(2, 3)
     pts = torch.tensor([[-0.2, 0.0, 0.0], [0.4, 0.0, 0.0]])
     vis = net.sun_transmittance(pts, sun)
-    assert float(vis[0]) < 1e-3 and float(vis[1]) == pytest.approx(1.0)
+    assert float(vis[0].detach()) < 1e-3 and float(vis[1].detach()) == pytest.approx(1.0)
     vis[0].backward()
     assert dens.grad is not None and float(dens.grad) < 0     # denser occluder, darker shadow
     with pytest.raises(ConfigError, match="geometric"):
         build_model(make_config("nerf", "draft", sun_visibility="geometric", shading="learned", **tiny), scene)
     learned = build_model(make_config("snerf", "draft", shading="learned", **tiny), scene)
     assert learned.visibility_mode == "learned" and learned.use_visibility
+    # the NeRF family has no shadow term: auto leaves it off; asked for, it gets the geometric one
+    assert build_model(make_config("nerf", "draft", **tiny), scene).visibility_mode == "off"
+    asked = build_model(make_config("nerf", "draft", sun_visibility="geometric", **tiny), scene)
+    assert asked.visibility_mode == "geometric"

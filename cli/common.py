@@ -44,16 +44,9 @@ def progress_enabled(args) -> bool:
 def emit(args, result: dict, text: str | None = None) -> None:
     """Print ``result`` as JSON when ``--json`` was given, else ``text`` (if any)."""
     if getattr(args, "json", False):
-        print(json.dumps(result, indent=None, default=_default))
+        from cameras.files import json_ready
+
+        print(json.dumps(json_ready(result), indent=None))
     elif text:
         print(text)
 
-
-def _default(obj):
-    import numpy as np
-
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    return str(obj)

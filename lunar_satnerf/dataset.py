@@ -360,26 +360,15 @@ def parse_manifest(root, manifest: dict, check_files: bool = True, where: str | 
 
 
 def write_manifest(root, manifest: dict) -> Path:
-    """Write ``root/scene.json`` atomically (temporary name, then rename) and validate it.
+    """Write ``root/scene.json`` atomically (:func:`cameras.files.atomic_write`) and validate it.
 
-    ``format`` and ``version`` are filled in. Returns the manifest path.
+    ``format`` and ``version`` are filled in; numpy values and paths become JSON values
+    (:func:`cameras.files.json_ready`), anything else is a :class:`TypeError`. Returns the path.
     """
+    from cameras.files import atomic_write, json_ready
+
     root = Path(root)
-    full = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **manifest}
-    text = json.dumps(full, indent=2, default=_json_default) + "\n"
+    full = json_ready({"format": FORMAT_NAME, "version": FORMAT_VERSION, **manifest}, default=None)
+    text = json.dumps(full, indent=2) + "\n"
     parse_manifest(root, json.loads(text), check_files=False)
-    path = root / "scene.json"
-    tmp = root / f".scene.json.tmp{os.getpid()}"
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
-
-
-def _json_default(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+    return atomic_write(root / "scene.json", text, error_type=DatasetError)

@@ -20,9 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("cameras", "dem", "lunar_satnerf", "cli")
 #: heavy libraries a layer must not import (DESIGN.md: torch lives above dem)
 FORBIDDEN = {"cameras": {"torch", "matplotlib"}, "dem": {"torch"}}
-#: deferred-import cycles known and assigned elsewhere (issue 17: break spec <-> presets);
-#: delete the entry when the cycle is gone
-KNOWN_DEFERRED_CYCLES = [{"lunar_satnerf.scene.spec", "lunar_satnerf.scene.presets"}]
 
 
 def modules(root: Path) -> dict[str, Path]:
@@ -141,7 +138,7 @@ def test_no_import_cycles_at_import_time(graph):
 
 def test_no_import_cycles_counting_deferred_imports(graph):
     found = cycles(graph, module_level_only=False)
-    assert [c for c in found if c not in KNOWN_DEFERRED_CYCLES] == []
+    assert found == []
 
 
 def _tree(tmp_path, files: dict[str, str]) -> Path:

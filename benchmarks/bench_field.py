@@ -205,22 +205,22 @@ def throughput(path: Path, models, steps: int, seed: int) -> list[dict]:
     return rows
 
 
-def _baseline_rows(path, preset, seconds, snaps, seed):
+def _baseline_rows(path, preset, seconds, snaps, seed, clock="wall"):
     """The seed architecture (``nerf``, ``architecture="seed"``) to its plateau, scored at ``snaps``."""
-    rows = run_one(path, preset, "nerf", seconds, snaps, seed, architecture="seed")
+    rows = run_one(path, preset, "nerf", seconds, snaps, seed, architecture="seed", clock=clock)
     for r in rows:
         r["model"] = "nerf (seed architecture)"
     return rows
 
 
-def shadow_free(path: Path, preset: str, models, seconds: float, seed: int) -> list[dict]:
+def shadow_free(path: Path, preset: str, models, seconds: float, seed: int, clock: str = "wall") -> list[dict]:
     """Sat-NeRF's shadow-free criterion on the view with the most cast shadow."""
     from lunar_satnerf.evaluate import shadow_free_gain
     from lunar_satnerf.imageio import read_image
 
     out = []
     for model in models:
-        field = train_field(path, model, max_seconds=seconds, seed=seed, progress=False)
+        field = train_field(path, model, max_seconds=seconds, seed=seed, progress=False, clock=clock)
         ds = field.dataset
         best, mask, share = None, None, -1.0
         for i in ds.split_indices("train"):
@@ -330,13 +330,20 @@ def time_to_baseline(base, acc) -> list[str]:
     return lines + [""]
 
 
+#: how the report names each ``--clock``
+CLOCK_WORDS = {"wall": "wall-clock seconds",
+               "cpu": "the training process's CPU seconds (the machine was shared: a wall-clock budget would "
+                      "have shrunk with the others' load; a shared core's hyperthread still runs slower than an "
+                      "idle one, so these budgets give fewer steps than a quiet machine's)"}
+
+
 def write_report(out: Path, data: dict) -> Path:
     meta = data["meta"][-1] if data["meta"] else {}
     acc, thr = data["accuracy"], data["throughput"]
     lines = ["# Density and distance fields", "",
              f"Written by `benchmarks/bench_field.py` (collected {time.strftime('%Y-%m-%d %H:%M')} UTC; runs on "
              f"{meta.get('machine', '?')}, torch {meta.get('torch', '?')}, {meta.get('threads', '?')} torch thread per "
-             "process). Not edited by hand.", ""]
+             f"process; budgets count {CLOCK_WORDS.get(meta.get('clock', 'wall'), '?')}). Not edited by hand.", ""]
     if thr:
         lines += ["## Throughput: previous sampling against the proposal sampler", "",
                   "One training step of 1024 rays (median of 3 runs), the same process and machine for both rows.", ""]
@@ -406,6 +413,9 @@ def parse(argv):
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--seed", type=int, default=2, help="the scenes' simulation seed (the issue's: 2)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--clock", default="wall", choices=("wall", "cpu"),
+                   help="what the budgets count: wall time (a quiet machine) or the process's CPU time (a "
+                        "machine others share: the budget then does not shrink when they run)")
     p.add_argument("--throughput-steps", type=int, default=10)
     p.add_argument("--skip-throughput", action="store_true")
     p.add_argument("--skip-accuracy", action="store_true")
@@ -440,7 +450,8 @@ def main(argv=None) -> int:
         args.data.mkdir(parents=True, exist_ok=True)
         tag = "_".join(models) or "none"
         save_rows(args.rows, f"meta__{tag}", {"machine": cpu_model("unknown CPU"), "torch": torch.__version__,
-                                              "threads": args.threads, "argv": sys.argv[1:]})
+                                              "threads": args.threads, "clock": args.clock,
+                                              "argv": sys.argv[1:]})
         for preset in [p for p in args.presets.split(",") if p]:
             path = simulate_preset(preset, args.data, args.views, args.size, args.seed)
             if not args.skip_throughput and preset == "large":
@@ -448,22 +459,23 @@ def main(argv=None) -> int:
             if not args.skip_accuracy:
                 for model in models:
                     for b in budgets:
-                        rows = run_one(path, preset, model, b, snaps if b == max(budgets) else [], 0)
+                        rows = run_one(path, preset, model, b, snaps if b == max(budgets) else [], 0,
+                                       clock=args.clock)
                         save_rows(args.rows, f"accuracy__{preset}_{model}_{b:.0f}", rows)
             names = list(VARIANTS) if args.variants == "all" else [v for v in args.variants.split(",") if v]
             for name in names:
                 model, over = VARIANTS[name]
-                rows = run_one(path, preset, model, args.variant_seconds, [], 0, name=name, **over)
+                rows = run_one(path, preset, model, args.variant_seconds, [], 0, name=name, clock=args.clock, **over)
                 save_rows(args.rows, f"variant__{preset}_{name.replace(' ', '').replace(',', '_')}", rows)
             if not args.skip_baseline and preset == "large":
                 save_rows(args.rows, "baseline__large", _baseline_rows(
                     path, preset, args.baseline_seconds, list(np.arange(args.baseline_every, args.baseline_seconds,
-                                                                        args.baseline_every)), 0))
+                                                                        args.baseline_every)), 0, args.clock))
         shadow = [m for m in args.shadow_models.split(",") if m and m in models]
         if args.shadow_preset and shadow:
             path = simulate_preset(args.shadow_preset, args.data, args.views, args.size, args.seed)
             save_rows(args.rows, f"shadow_free__{'_'.join(shadow)}",
-                      shadow_free(path, args.shadow_preset, shadow, args.shadow_seconds, 0))
+                      shadow_free(path, args.shadow_preset, shadow, args.shadow_seconds, 0, args.clock))
     args.out.mkdir(parents=True, exist_ok=True)
     report = write_report(args.out, load_rows(args.rows))
     print(f"wrote {report}")

@@ -56,6 +56,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Callable
 
 import numpy as np
@@ -68,7 +69,7 @@ from .models.registry import DEFAULT_MODEL, build_model
 from .render import RayBatch, distortion_loss, render_chunked
 
 __all__ = ["train_field", "TrainedField", "load_field", "FORMAT_NAME", "FORMAT_VERSION", "learning_rate",
-           "CHECKPOINT_SECONDS", "dataset_fingerprint", "check_resumable", "read_checkpoint", "write_checkpoint"]
+           "CHECKPOINT_SECONDS", "CLOCKS", "dataset_fingerprint", "check_resumable", "read_checkpoint", "write_checkpoint"]
 
 FORMAT_NAME = "lunar-satnerf/field"
 FORMAT_VERSION = 1
@@ -78,6 +79,8 @@ CHECKPOINT_SECONDS = 60.0
 HISTORY_RECORDS = 50
 #: longest training time between two history records of a time-budgeted run, seconds
 RECORD_SECONDS = 2.0
+#: what a run's training time counts: the wall clock, or the process's CPU time (all threads)
+CLOCKS = MappingProxyType({"wall": time.perf_counter, "cpu": time.process_time})
 
 
 def learning_rate(cfg, step: int, progress: float) -> float:
@@ -544,6 +547,8 @@ class _Run:
     lr: float = 0.0
     last_record: float = 0.0
     last_save: float = 0.0
+    #: what ``seconds`` counts (:data:`CLOCKS`)
+    clock: Callable[[], float] = time.perf_counter
 
     @property
     def net(self) -> FieldModel:
@@ -643,7 +648,7 @@ def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint) -> tuple:
 def _step(run: _Run) -> None:
     """One optimisation step on a random batch of training rays."""
     net, cfg, gen, occ, data = run.net, run.cfg, run.gen, run.trained.occupancy, run.data
-    t0 = time.perf_counter()
+    t0 = run.clock()
     prog = run.progress()
     net.on_step(run.step, prog)
     run.lr = learning_rate(cfg, run.step, prog)
@@ -673,7 +678,7 @@ def _step(run: _Run) -> None:
     if occ is not None and run.step % cfg.sampling.occupancy_update_every == 0:
         occ.update(net.density, generator=gen)
     run.step += 1
-    run.seconds += time.perf_counter() - t0
+    run.seconds += run.clock() - t0
     run.window.add(float(total.detach()), float(terms.get("mse", loss.detach())),
                    {k: float(v.detach()) for k, v in aux.items()})
 
@@ -744,7 +749,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
                 iters: int | None = None, seed: int = 0, quality: str | None = None, anchors=None,
                 progress: bool | None = None, callback: Callable | None = None, checkpoint=None, resume=None,
                 device=None, checkpoint_seconds: float = CHECKPOINT_SECONDS, fingerprint: str | None = None,
-                **overrides) -> TrainedField:
+                clock: str = "wall", **overrides) -> TrainedField:
     """Train a field on the dataset directory ``dataset_dir``.
 
     Parameters
@@ -788,6 +793,10 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
     fingerprint:
         What the checkpoint records as the dataset's identity (default: :func:`dataset_fingerprint`
         of ``dataset_dir``; ``build`` passes its input dataset's when it trains on an adjusted copy).
+    clock:
+        What ``max_seconds`` and ``seconds`` count (:data:`CLOCKS`): ``"wall"`` (default), or
+        ``"cpu"``, the process's CPU time, a budget that does not shrink when other programs
+        share the cores (with one torch thread about what the wall time of a quiet machine is).
     **overrides:
         Flat configuration changes (:func:`lunar_satnerf.config.make_config`), e.g.
         ``kind="hash"``, ``hidden=64``, ``batch_rays=2048``, ``shading="lunar-lambert"``.
@@ -811,6 +820,8 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
         raise ConfigError(f"iters must be a positive integer, got {iters!r}")
     if not checkpoint_seconds > 0:
         raise ConfigError(f"checkpoint_seconds must be > 0, got {checkpoint_seconds!r}")
+    if clock not in CLOCKS:
+        raise ConfigError(f"unknown clock {clock!r}; use one of {', '.join(CLOCKS)}")
     dev = _resolve_device(device)
     ds = load_dataset(dataset_dir)
     fingerprint = fingerprint or dataset_fingerprint(ds)
@@ -833,7 +844,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
     run = _Run(field_, opt, gen, data, total_iters, max_seconds, checkpoint=None if checkpoint is None else
                Path(checkpoint), checkpoint_seconds=float(checkpoint_seconds), callback=callback,
                step=field_.step, seconds=field_.seconds, lr=learning_rate(cfg, field_.step, 0.0),
-               last_record=field_.seconds, last_save=time.monotonic())
+               last_record=field_.seconds, last_save=time.monotonic(), clock=CLOCKS[clock])
     bar = _progress_bar(progress, total_iters, max_seconds)
     try:
         _loop(run, bar)

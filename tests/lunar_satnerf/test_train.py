@@ -107,6 +107,20 @@ def test_budgets_progress_bar_and_errors(tiny_dataset, tiny):
         train_field(tiny_dataset, "snerf", iters=0, progress=False)
     with pytest.raises(ConfigError, match="unknown model"):
         train_field(tiny_dataset, "surfacee", iters=2, progress=False)
+    with pytest.raises(ConfigError, match="unknown clock 'sundial'; use one of wall, cpu"):
+        train_field(tiny_dataset, "nerf", iters=2, progress=False, clock="sundial")
+
+
+def test_a_cpu_time_budget_counts_the_processes_cpu_seconds(tiny_dataset, tiny, monkeypatch):
+    """``clock="cpu"``: a budget on a shared machine that does not shrink when others run; here the
+    process clock is made to advance 0.125 s per reading (one step: two readings, 0.125 s apart),
+    so a 1-s budget is exactly 8 steps, however long they take on the wall clock."""
+    from lunar_satnerf import train as train_module
+
+    ticks = iter(range(10**6))
+    monkeypatch.setattr(train_module, "CLOCKS", {**train_module.CLOCKS, "cpu": lambda: 0.125 * next(ticks)})
+    field = train_field(tiny_dataset, "nerf", max_seconds=1.0, progress=False, clock="cpu", **tiny)
+    assert field.step == 8 and field.seconds == pytest.approx(1.0)
 
 
 def test_same_seed_same_parameters(tiny_dataset, tiny):

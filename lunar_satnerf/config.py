@@ -174,6 +174,10 @@ class DensityOptions:
     solar_weight: float = _f(0.05, "weight of the solar-correction loss (satnerf; 0 turns it off)")
     solar_fraction: float = _f(0.25, "share of the batch whose surface points cast a solar-correction ray")
     beta_min: float = _f(0.05, "floor of the per-ray uncertainty beta (satnerf)")
+    beta_start: float = _f(0.25, "share of the budget trained on the plain squared error before the uncertainty "
+                                 "weighting starts (satnerf; Sat-NeRF too starts it after its first epochs: a "
+                                 "beta learned on an unformed surface down-weights the pixels that would form "
+                                 "it)", ge=0, le=1)
     image_embedding: int = _f(4, "size of the per-image embedding of the uncertainty head (satnerf)")
     normal_eps: float = _f(1e-6, "floor of the density-gradient norm when a normal is taken from it")
     shading_normal: str = _f("surface", "where a physically shaded model takes its normal: at each ray's "

@@ -61,6 +61,8 @@ class SatNeRF(SNeRF):
         super().__init__(config, scene)
         net, opts = config.network, config.options
         self.beta_min = float(opts.beta_min)
+        #: the share of the budget used (``on_step``): the uncertainty weighting starts at ``beta_start``
+        self.register_buffer("progress", torch.zeros((), dtype=torch.float64))
         self.embedding = nn.Embedding(max(scene.n_images, 1), opts.image_embedding)
         nn.init.normal_(self.embedding.weight, std=0.1)
         self.beta_head = MLP(net.feature_dim + opts.image_embedding, net.head_hidden, 1, 1, net.activation,
@@ -72,12 +74,21 @@ class SatNeRF(SNeRF):
         out["beta"] = F.softplus(self.beta_head(torch.cat([feat, emb], dim=-1))[:, 0])
         return out
 
+    def on_step(self, step: int, progress: float) -> None:
+        super().on_step(step, progress)
+        self.progress.fill_(min(max(float(progress), 0.0), 1.0))
+
     def photometric_loss(self, result, target):
         """Sat-NeRF's data term (module docstring) times ``2 beta_min^2``: a pixel at the floor
         ``beta_min`` then weighs as in the other models' mean squared error, so the weights of
-        the auxiliary terms (depth, distortion, ...) mean the same for every model."""
-        beta = result.channels["beta"] + self.beta_min
+        the auxiliary terms (depth, distortion, ...) mean the same for every model. Before
+        ``beta_start`` of the budget: the mean squared error alone (measured on ``large``: with
+        the weighting from the first step the surface ended 2.1 m high, MAE 3.9 m against
+        S-NeRF's 2.0 m)."""
         err2 = (result.channels["radiance"] - target) ** 2
+        if self.training and float(self.progress) < float(self.config.options.beta_start):
+            return err2.mean(), {"mse": err2.mean().detach(), "beta": result.channels["beta"].mean().detach()}
+        beta = result.channels["beta"] + self.beta_min
         data = torch.mean(err2 / (2.0 * beta * beta))
         logb = 0.5 * (3.0 + torch.mean(torch.log(beta)))
         scale = 2.0 * self.beta_min * self.beta_min

@@ -231,3 +231,21 @@ def test_geometric_sun_visibility_is_the_transmittance_toward_the_sun(tiny):
     assert build_model(make_config("nerf", "draft", **tiny), scene).visibility_mode == "off"
     asked = build_model(make_config("nerf", "draft", sun_visibility="geometric", **tiny), scene)
     assert asked.visibility_mode == "geometric"
+
+
+def test_satnerf_weighs_by_its_uncertainty_only_after_beta_start(tiny):
+    from types import SimpleNamespace
+
+    net = build_model(make_config("satnerf", "draft", beta_start=0.25, **tiny), _scene())
+    net.train()
+    channels = {"radiance": torch.tensor([0.2, 0.6]), "beta": torch.tensor([0.0, 0.45])}
+    result = SimpleNamespace(channels=channels)   # the loss reads the composited channels only
+    target = torch.tensor([0.3, 0.2])
+    net.on_step(0, 0.1)
+    early, _ = net.photometric_loss(result, target)
+    torch.testing.assert_close(early, torch.tensor((0.01 + 0.16) / 2))   # the plain squared error
+    net.on_step(10, 0.5)
+    late, _ = net.photometric_loss(result, target)
+    beta = torch.tensor([0.05, 0.5])
+    expect = 2 * 0.05**2 * (torch.mean(torch.tensor([0.01, 0.16]) / (2 * beta**2)) + 0.5 * (3 + torch.log(beta).mean()))
+    torch.testing.assert_close(late, expect)

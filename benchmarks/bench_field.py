@@ -186,7 +186,7 @@ def run_one(path: Path, preset: str, model: str, budget: float, snapshots: list[
     return rows
 
 
-def throughput(path: Path, models, steps: int, seed: int) -> list[dict]:
+def throughput(path: Path, models, steps: int, seed: int, clock: str = "wall") -> list[dict]:
     """Seconds per step and samples per step of each model, old sampling and the defaults."""
     rows = []
     for model in models:
@@ -194,7 +194,7 @@ def throughput(path: Path, models, steps: int, seed: int) -> list[dict]:
             f = train_field(path, model, iters=2, seed=seed, progress=False, **over)   # warm-up, anchors built
             times = []
             for _ in range(3):
-                f = train_field(path, model, iters=steps, seed=seed, progress=False, **over)
+                f = train_field(path, model, iters=steps, seed=seed, progress=False, clock=clock, **over)
                 times.append(f.seconds / steps)
             dt = statistics.median(times)
             c = f.config
@@ -455,7 +455,8 @@ def main(argv=None) -> int:
         for preset in [p for p in args.presets.split(",") if p]:
             path = simulate_preset(preset, args.data, args.views, args.size, args.seed)
             if not args.skip_throughput and preset == "large":
-                save_rows(args.rows, f"throughput__{tag}", throughput(path, models, args.throughput_steps, 0))
+                save_rows(args.rows, f"throughput__{tag}", throughput(path, models, args.throughput_steps, 0,
+                                                                      args.clock))
             if not args.skip_accuracy:
                 for model in models:
                     for b in budgets:

@@ -251,11 +251,12 @@ class RayBatch:
 
 
 def evaluate_samples(model, rays: RayBatch, edges: torch.Tensor, t: torch.Tensor, *, mask=None,
-                     shadow_free: bool = False, opaque_floor: bool = False) -> Composite:
+                     shadow_free: bool = False, opaque_floor: bool = False, generator=None) -> Composite:
     """Evaluate ``model`` at the samples ``t`` ``(R, S)`` of ``rays`` and composite.
 
     ``mask`` ``(R, S)`` (bool) restricts evaluation to those samples, packed into one flat
-    batch; the others count as empty (density 0, channels 0).
+    batch; the others count as empty (density 0, channels 0). ``generator`` draws what the
+    model's per-ray shading draws (the jitter of its shadow rays).
     """
     r, s = t.shape
     x = rays.points(t).reshape(r * s, 3)
@@ -281,7 +282,7 @@ def evaluate_samples(model, rays: RayBatch, edges: torch.Tensor, t: torch.Tensor
     sigma = out.pop("sigma")
     comp = composite(sigma, edges, t, out, opaque_floor=opaque_floor)
     comp.samples = {"sigma": sigma, **out}
-    return model.shade_composite(comp, rays, shadow_free=shadow_free)
+    return model.shade_composite(comp, rays, shadow_free=shadow_free, generator=generator)
 
 
 def sample_rays(model, rays: RayBatch, sampling, *, train: bool = False, generator=None, occupancy=None,
@@ -355,7 +356,8 @@ def render_rays(model, rays: RayBatch, sampling, *, train: bool = False, generat
     edges, t, mask, proposals = sample_rays(model, rays, sampling, train=train, generator=generator,
                                             occupancy=occupancy, opaque_floor=floor, n_coarse=n_coarse,
                                             n_fine=n_fine, extra_edges=extra_edges)
-    comp = evaluate_samples(model, rays, edges, t, mask=mask, shadow_free=shadow_free, opaque_floor=floor)
+    comp = evaluate_samples(model, rays, edges, t, mask=mask, shadow_free=shadow_free, opaque_floor=floor,
+                            generator=generator)
     comp.proposals = proposals
     return comp
 

@@ -251,11 +251,12 @@ class FieldModel(nn.Module, abc.ABC):
         (``sampler="proposal"``), else ``None`` (the renderer's own samplers are used)."""
         return None
 
-    def shade_composite(self, comp, rays, *, shadow_free: bool = False):
+    def shade_composite(self, comp, rays, *, shadow_free: bool = False, generator=None):
         """Finish a :class:`~lunar_satnerf.render.Composite` after compositing (default: as is).
 
         A model whose radiance needs a per-ray quantity (the shading normal at each ray's
-        expected surface point) composites its per-sample terms and forms ``radiance`` here."""
+        expected surface point) composites its per-sample terms and forms ``radiance`` here;
+        what it draws at random it draws from ``generator`` (the training run's)."""
         return comp
 
     def uses_occupancy(self) -> bool:

@@ -383,7 +383,7 @@ class DensityField(FieldModel):
             return self.footprint_normal(x, step)
         return self._trunk_with_normal(x)[2]
 
-    def shade_composite(self, comp, rays, *, shadow_free: bool = False):
+    def shade_composite(self, comp, rays, *, shadow_free: bool = False, generator=None):
         """One shading normal per ray: ``n*`` at the ray's expected surface point, the geometric
         sun visibility ``V`` there (``sun_visibility`` geometric), and
         ``radiance = R(n*) V direct + (1 - V) shadowed + indirect`` from the composited terms."""
@@ -396,7 +396,7 @@ class DensityField(FieldModel):
         lit = ch.pop("direct") * refl
         shadowed = ch.pop("shadowed", None)
         if self.visibility_mode == "geometric" and not shadow_free:
-            vis = self.sun_transmittance(x_star, rays.sun, perturb=self.training)
+            vis = self.sun_transmittance(x_star, rays.sun, perturb=self.training, generator=generator)
             lit = lit * vis
             if shadowed is not None:
                 lit = lit + (1.0 - vis) * shadowed

@@ -310,7 +310,7 @@ class DistanceField(SNeRF):
         comp = composite(tau / delta, edges, t, channels, opaque_floor=floor)
         comp.samples = {"distance": d, **channels}
         comp.proposals = proposals
-        return self.shade_composite(comp, rays, shadow_free=shadow_free)
+        return self.shade_composite(comp, rays, shadow_free=shadow_free, generator=generator)
 
     def surface_point(self, comp, rays) -> torch.Tensor:
         """The expected surface point; for NeUDF one logistic width before it along the ray, where

@@ -143,13 +143,14 @@ HARD = {
 
 @pytest.mark.parametrize("case", sorted(HARD))
 def test_hard_cases_stay_finite_for_200_steps(case, tmp_path, tiny):
-    """satnerf with lunar-Lambert shading: every term (normals, visibility, ambient, beta, solar
-    correction) is exercised; the learned-shading path is covered by the test above."""
+    """satnerf with lunar-Lambert shading: normals, the geometric sun visibility (shadow rays up
+    to grazing Suns), ambient and beta are exercised; the learned visibility head and its solar
+    correction by tests/lunar_satnerf/test_depth.py, the learned-shading path by the test above."""
     root = make_dataset(tmp_path / case, size=16, **{"views": 3, **HARD[case]})
     over = dict(tiny, log_every=20, solar_fraction=0.5, batch_rays=32)
     field = train_field(root, "satnerf", iters=200, progress=False, shading="lunar-lambert", **over)
     _finite_run(field)
-    assert len(field.history) == 51 and "solar_T" in field.history[-1]  # step 1, then every 200 // 50 steps
+    assert len(field.history) == 51 and field.model.visibility_mode == "geometric"  # step 1, then every 4
     dem = field.extract_dem(min_opacity=0.0)
     assert np.isfinite(dem.heights).all()
 

@@ -178,6 +178,9 @@ class DensityOptions:
                                  "weighting starts (satnerf; Sat-NeRF too starts it after its first epochs: a "
                                  "beta learned on an unformed surface down-weights the pixels that would form "
                                  "it)", ge=0, le=1)
+    beta_nll_power: float = _f(0.5, "p of the beta-NLL weight (beta / beta_min)^(2p) of each pixel's uncertainty "
+                                     "loss (satnerf; Seitzer et al. 2022 recommend 0.5; 0: Sat-NeRF's own loss, "
+                                     "1: the images pull on the geometry as in the squared error)", ge=0, le=1)
     image_embedding: int = _f(4, "size of the per-image embedding of the uncertainty head (satnerf)")
     normal_eps: float = _f(1e-6, "floor of the density-gradient norm when a normal is taken from it")
     shading_normal: str = _f("surface", "where a physically shaded model takes its normal: at each ray's "

@@ -79,20 +79,27 @@ class SatNeRF(SNeRF):
         self.progress.fill_(min(max(float(progress), 0.0), 1.0))
 
     def photometric_loss(self, result, target):
-        """Sat-NeRF's data term (module docstring) times ``2 beta_min^2``: a pixel at the floor
-        ``beta_min`` then weighs as in the other models' mean squared error, so the weights of
-        the auxiliary terms (depth, distortion, ...) mean the same for every model. Before
-        ``beta_start`` of the budget: the mean squared error alone (measured on ``large``: with
-        the weighting from the first step the surface ended 2.1 m high, MAE 3.9 m against
-        S-NeRF's 2.0 m)."""
+        """Sat-NeRF's data term (module docstring) per pixel, weighted as in beta-NLL (Seitzer et
+        al. 2022) by ``(beta / beta_min)^(2 p)`` (detached; ``p = beta_nll_power``, 0 is Sat-NeRF's
+        own loss), times ``2 beta_min^2``: a pixel at the floor ``beta_min`` weighs as in the
+        other models' mean squared error, so the weights of the auxiliary terms (depth,
+        distortion, ...) mean the same for every model. Before ``beta_start`` of the budget: the
+        mean squared error alone.
+
+        Why the weight: at its optimum ``beta = sqrt(2) |error|`` Sat-NeRF's term is flat in the
+        error, so a learned beta of ~2 ``beta_min`` quarters the images' pull against the anchors'
+        and the priors' (measured on ``large``, 800 steps: the surface stayed 2.1 m above the truth,
+        MAE 3.9 m, where S-NeRF reached 2.0 m; a 25 % warm-up alone did not help, 4.8 m)."""
         err2 = (result.channels["radiance"] - target) ** 2
         if self.training and float(self.progress) < float(self.config.options.beta_start):
             return err2.mean(), {"mse": err2.mean().detach(), "beta": result.channels["beta"].mean().detach()}
         beta = result.channels["beta"] + self.beta_min
-        data = torch.mean(err2 / (2.0 * beta * beta))
-        logb = 0.5 * (3.0 + torch.mean(torch.log(beta)))
+        nll = err2 / (2.0 * beta * beta) + 0.5 * (3.0 + torch.log(beta))
+        power = float(self.config.options.beta_nll_power)
+        if power > 0:
+            nll = nll * (beta.detach() / self.beta_min) ** (2.0 * power)
         scale = 2.0 * self.beta_min * self.beta_min
-        return scale * (data + logb), {"mse": err2.mean().detach(), "beta": beta.mean().detach()}
+        return scale * nll.mean(), {"mse": err2.mean().detach(), "beta": beta.mean().detach()}
 
     def auxiliary_losses(self, ctx: LossContext) -> dict:
         """S-NeRF's losses (proposal, depth) and the solar correction of a learned visibility head."""

@@ -236,16 +236,25 @@ def test_geometric_sun_visibility_is_the_transmittance_toward_the_sun(tiny):
 def test_satnerf_weighs_by_its_uncertainty_only_after_beta_start(tiny):
     from types import SimpleNamespace
 
-    net = build_model(make_config("satnerf", "draft", beta_start=0.25, **tiny), _scene())
-    net.train()
-    channels = {"radiance": torch.tensor([0.2, 0.6]), "beta": torch.tensor([0.0, 0.45])}
-    result = SimpleNamespace(channels=channels)   # the loss reads the composited channels only
     target = torch.tensor([0.3, 0.2])
-    net.on_step(0, 0.1)
-    early, _ = net.photometric_loss(result, target)
-    torch.testing.assert_close(early, torch.tensor((0.01 + 0.16) / 2))   # the plain squared error
-    net.on_step(10, 0.5)
-    late, _ = net.photometric_loss(result, target)
+    err2 = torch.tensor([0.01, 0.16])
     beta = torch.tensor([0.05, 0.5])
-    expect = 2 * 0.05**2 * (torch.mean(torch.tensor([0.01, 0.16]) / (2 * beta**2)) + 0.5 * (3 + torch.log(beta).mean()))
-    torch.testing.assert_close(late, expect)
+
+    def loss(power, progress, radiance=None):
+        net = build_model(make_config("satnerf", "draft", beta_start=0.25, beta_nll_power=power, **tiny), _scene())
+        net.train()
+        radiance = torch.tensor([0.2, 0.6]) if radiance is None else radiance
+        net.on_step(0, progress)
+        # the loss reads the composited channels only
+        return net.photometric_loss(SimpleNamespace(channels={"radiance": radiance, "beta": beta - 0.05}), target)[0]
+
+    torch.testing.assert_close(loss(0.0, 0.1), err2.mean())   # before beta_start: the plain squared error
+    sat = 2 * 0.05**2 * (torch.mean(err2 / (2 * beta**2)) + 0.5 * (3 + torch.log(beta).mean()))
+    torch.testing.assert_close(loss(0.0, 0.5), sat)          # Sat-NeRF's own loss
+    w = beta / 0.05
+    nll = 2 * 0.05**2 * torch.mean(w * (err2 / (2 * beta**2) + 0.5 * (3 + torch.log(beta))))
+    torch.testing.assert_close(loss(0.5, 0.5), nll)          # beta-NLL, p = 0.5
+    # p = 1: each pixel pulls on the radiance as in the mean squared error, whatever its beta
+    rad = torch.tensor([0.2, 0.6], requires_grad=True)
+    loss(1.0, 0.5, rad).backward()
+    torch.testing.assert_close(rad.grad, 2 * (rad.detach() - target) / 2)

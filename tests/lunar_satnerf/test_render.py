@@ -155,7 +155,7 @@ class PlaneField(torch.nn.Module):
     def proposal_sampler(self):
         return None
 
-    def shade_composite(self, comp, rays, *, shadow_free=False):
+    def shade_composite(self, comp, rays, *, shadow_free=False, generator=None):
         return comp
 
 

@@ -168,8 +168,8 @@ class DensityOptions:
                                      "for learned radiance, where the dataset declares cast shadows (or declares no "
                                      "effects); off for the NeRF family, which has no shadow term", ("auto", "geometric", "on", "off"))
     shadow_samples: int = _f(16, "samples on each ray toward the Sun (geometric sun visibility)", ge=2)
-    shadow_offset_gsd: float = _f(1.0, "where a shadow ray starts: this many GSDs above the surface point (a soft "
-                                       "surface would otherwise shadow itself under a low Sun)", ge=0)
+    shadow_offset_gsd: float = _f(2.0, "where a shadow ray starts: this many GSDs from the surface point toward "
+                                       "the Sun (a soft surface would otherwise shadow itself)", ge=0)
     ambient: bool = _f(True, "ambient term a(sun) (light scattered by the terrain) in shadows")
     solar_weight: float = _f(0.05, "weight of the solar-correction loss (satnerf; 0 turns it off)")
     solar_fraction: float = _f(0.25, "share of the batch whose surface points cast a solar-correction ray")

@@ -395,6 +395,25 @@ class SceneNormalization:
         w = 0.02 * (self.north[1] - self.north[0])
         return (self.north[0] - w, self.north[1] + w)
 
+    def normalize_torch(self, origins, dirs, lateral: bool = True):
+        """:meth:`normalize_rays_local` in torch: differentiable in the rays, float64 throughout.
+
+        ``origins``, ``dirs``: ``(N, 3)`` float64 local ENU metres (finite; ``dirs`` need not be
+        unit). Returns ``(origins, dirs, near, far, valid, floor)``: the normalised origins (the
+        ray point closest to the box centre) and unit directions, float64 and carrying gradients;
+        the slab segment ``near``, ``far`` (normalised units, detached: they bound the samples)
+        and the masks, as :class:`RayBundle` has them. The values equal the numpy route's.
+        """
+        d = dirs / torch.linalg.vector_norm(dirs, dim=-1, keepdim=True)
+        c = torch.as_tensor(self.centre, dtype=origins.dtype, device=origins.device)
+        t_shift = ((c - origins) * d).sum(-1)
+        o2 = origins + t_shift[:, None] * d
+        lat = (*self.east_pad, *self.north_pad) if lateral else None
+        near, far, valid, floor = slab_interval(o2.detach(), d.detach(), self.radius, self.altitude, lat,
+                                                t_min=-t_shift.detach())
+        floor = floor & valid
+        return (o2 - c) / self.scale, d, near / self.scale, far / self.scale, valid, floor
+
     def normalize_rays(self, origins_body, dirs_body, lateral: bool = True) -> RayBundle:
         """Body-fixed rays (metres, float64) -> :class:`RayBundle` in the normalised frame."""
         frame = self.frame

@@ -65,6 +65,7 @@ from .config import FieldConfig, make_config
 from .errors import ConfigError, OutputError, SatNerfError
 from .models.base import FieldModel, LossContext, SceneInfo
 from .models.registry import DEFAULT_MODEL, build_model
+from .raysource import RayGate
 from .render import RayBatch, distortion_loss, render_chunked
 
 __all__ = ["train_field", "TrainedField", "load_field", "FORMAT_NAME", "FORMAT_VERSION", "learning_rate",
@@ -128,6 +129,10 @@ class TrainedField:
         :func:`dataset_fingerprint` of the dataset it was trained on (None for old files).
     stop_signal:
         The signal (``signal.SIGINT`` or ``SIGTERM``) that stopped training, else None.
+    corrections:
+        The learned :class:`~lunar_satnerf.pointing.PointingCorrections` of a run with pose
+        refinement (``train_field(poses=...)``), else None; a loaded field keeps the saved
+        ``{"options", "fixed", "kinds", "names", "state"}`` in :attr:`pose_state` instead.
     """
 
     def __init__(self, model: FieldModel, config: FieldConfig, scene: SceneInfo, *, history=None,
@@ -145,6 +150,8 @@ class TrainedField:
         self.skipped_steps = int(skipped_steps)
         self.fingerprint = fingerprint
         self.stop_signal = None
+        self.corrections = None
+        self.pose_state = None
         self._dataset = None
 
     def __repr__(self) -> str:
@@ -309,6 +316,11 @@ class TrainedField:
             "interrupted": self.interrupted, "skipped_steps": self.skipped_steps,
             "dataset_fingerprint": self.fingerprint,
         }
+        if self.corrections is not None:
+            d["poses"] = {**self.corrections.options_dict(),
+                          "state": {k: v.detach().cpu() for k, v in self.corrections.state_dict().items()}}
+        elif self.pose_state is not None:
+            d["poses"] = self.pose_state
         if optimizer is not None:
             d["optimizer"] = optimizer.state_dict()
         if generator is not None:
@@ -437,6 +449,7 @@ def _build_from_state(d: dict, device=None, dataset=None) -> TrainedField:
                           step=d.get("step", 0), seconds=d.get("seconds", 0.0),
                           interrupted=d.get("interrupted", False), occupancy=occ,
                           skipped_steps=d.get("skipped_steps", 0), fingerprint=d.get("dataset_fingerprint"))
+    field_.pose_state = d.get("poses")
     if device is not None:
         field_.model.to(device)
         if occ is not None:
@@ -532,7 +545,7 @@ class _Run:
     trained: TrainedField
     opt: torch.optim.Optimizer
     gen: torch.Generator
-    data: dict
+    source: object
     total_iters: int | None
     max_seconds: float | None
     checkpoint: Path | None = None
@@ -544,10 +557,18 @@ class _Run:
     lr: float = 0.0
     last_record: float = 0.0
     last_save: float = 0.0
+    _rays_per_image: object = None
 
     @property
     def net(self) -> FieldModel:
         return self.trained.model
+
+    @property
+    def rays_per_image(self) -> torch.Tensor:
+        """Training rays per image (the pose prior's weights)."""
+        if self._rays_per_image is None:
+            self._rays_per_image = self.source.rays_per_image(self.trained.scene.n_images)
+        return self._rays_per_image
 
     @property
     def cfg(self) -> FieldConfig:
@@ -596,10 +617,9 @@ def _config(model, quality, seed, iters, state, overrides) -> FieldConfig:
     return cfg.with_changes(iters=int(iters)) if iters is not None else cfg
 
 
-def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint) -> tuple:
-    """The field to train (new, or from ``state``), its optimiser, generator and training rays."""
+def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint, poses=None) -> tuple:
+    """The field to train (new, or from ``state``), its optimiser, generator and ray source."""
     from .rays import SceneNormalization, dataset_rays
-    from .sampling import OccupancyGrid
 
     norm = SceneNormalization.from_dataset(ds)
     train_idx = ds.split_indices("train")
@@ -610,50 +630,83 @@ def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint) -> tuple:
                       reflectance=ds.reflectance, image_names=tuple(r.name for r in ds.images),
                       train_images=tuple(train_idx), intensity_scale=rays.intensity_scale, gsd_m=ds.gsd_m,
                       dataset=ds)
+    field_ = _field_to_train(state, cfg, scene, ds, dataset_dir, rays, dev)
+    field_._dataset = ds
+    field_.fingerprint = fingerprint
+    net = field_.model
+    net.train()
+    source = _ray_source(field_, ds, norm, rays, poses, state, dev)
+    groups = net.param_groups(cfg.train.lr, cfg.train.grid_lr_scale)
+    if field_.corrections is not None:
+        groups.append(field_.corrections.param_group(cfg.train.lr))
+    opt = torch.optim.Adam(groups, lr=cfg.train.lr, betas=(0.9, 0.99), eps=cfg.train.adam_eps)
+    gen = torch.Generator(device=dev).manual_seed(cfg.seed)
+    if state is not None:
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["rng"])
+    return field_, opt, gen, source
+
+
+def _field_to_train(state, cfg: FieldConfig, scene: SceneInfo, ds, dataset_dir, rays, dev) -> TrainedField:
+    """A new field for ``scene``, or the one ``state`` holds (resume)."""
+    from .sampling import OccupancyGrid
+
     if state is not None:
         field_ = _build_from_state(state, device=dev, dataset=ds)
         field_.config = cfg
         field_.scene.dataset = ds
         field_.dataset_dir = Path(dataset_dir)
         field_.interrupted = False
-    else:
-        net = _seeded_model(cfg, scene).to(dev)
-        occ = None
-        if net.uses_occupancy():
-            lo, hi = scene.box
-            step = float(torch.mean(rays.far - rays.near)) / cfg.sampling.n_coarse
-            occ = OccupancyGrid(lo, hi, cfg.sampling.occupancy_resolution, cfg.sampling.occupancy_threshold,
-                                max(step, 1e-9)).to(dev)
-        field_ = TrainedField(net, cfg, scene, dataset_dir=dataset_dir, occupancy=occ)
-    field_._dataset = ds
-    field_.fingerprint = fingerprint
-    net = field_.model
-    net.train()
-    opt = torch.optim.Adam(net.param_groups(cfg.train.lr, cfg.train.grid_lr_scale), lr=cfg.train.lr,
-                           betas=(0.9, 0.99), eps=cfg.train.adam_eps)
-    gen = torch.Generator(device=dev).manual_seed(cfg.seed)
-    if state is not None:
-        opt.load_state_dict(state["optimizer"])
-        gen.set_state(state["rng"])
-    data = {k: getattr(rays, k).to(dev) for k in ("origins", "dirs", "near", "far", "target", "image")}
-    data["suns"] = rays.sun.to(dev)
-    return field_, opt, gen, data
+        return field_
+    net = _seeded_model(cfg, scene).to(dev)
+    occ = None
+    if net.uses_occupancy():
+        lo, hi = scene.box
+        step = float(torch.mean(rays.far - rays.near)) / cfg.sampling.n_coarse
+        occ = OccupancyGrid(lo, hi, cfg.sampling.occupancy_resolution, cfg.sampling.occupancy_threshold,
+                            max(step, 1e-9)).to(dev)
+    return TrainedField(net, cfg, scene, dataset_dir=dataset_dir, occupancy=occ)
+
+
+def _ray_source(field_: TrainedField, ds, norm, rays, poses, state, dev):
+    """The training rays: cast once (:class:`~lunar_satnerf.raysource.StoredRays`), or with pose
+    refinement rebuilt each batch through the learnable corrections (``field_.corrections``)."""
+    from .raysource import CorrectedRays, StoredRays
+
+    if poses is None:
+        return StoredRays(rays, dev)
+    from .pointing import build_corrections
+
+    cams = [ds.load_camera(i) for i in range(len(ds.images))]
+    lola = bool((field_.model.anchor_report.get("lola") or {}).get("used"))
+    corr = build_corrections(ds, cams, poses, norm, field_.scene.train_images, lola_used=lola,
+                             saved=None if state is None else state.get("poses"))
+    field_.corrections = corr.to(dev)
+    field_.pose_state = None
+    return CorrectedRays(rays, cams, norm, field_.corrections, dev)
+
+
+def _schedule(run: _Run) -> None:
+    """Before a step: the model's schedules and every group's learning rate."""
+    prog = run.progress()
+    corr = run.trained.corrections
+    run.net.on_step(run.step, prog if corr is None else corr.options.model_progress(prog))
+    run.lr = learning_rate(run.cfg, run.step, prog)
+    for g in run.opt.param_groups:
+        g["lr"] = run.lr * g.get("lr_scale", 1.0)
+        if g.get("name") == "pose_corrections" and prog < corr.options.pose_start:
+            g["lr"] = 0.0
 
 
 def _step(run: _Run) -> None:
     """One optimisation step on a random batch of training rays."""
-    net, cfg, gen, occ, data = run.net, run.cfg, run.gen, run.trained.occupancy, run.data
+    net, cfg, gen, occ, source = run.net, run.cfg, run.gen, run.trained.occupancy, run.source
     t0 = time.perf_counter()
-    prog = run.progress()
-    net.on_step(run.step, prog)
-    run.lr = learning_rate(cfg, run.step, prog)
-    for g in run.opt.param_groups:
-        g["lr"] = run.lr * g.get("lr_scale", 1.0)
-    idx = torch.randint(0, data["target"].shape[0], (cfg.train.batch_rays,), generator=gen, device=gen.device)
-    img = data["image"][idx]
-    batch = RayBatch(data["origins"][idx], data["dirs"][idx], data["near"][idx], data["far"][idx],
-                     data["suns"][img], img)
-    target = data["target"][idx]
+    _schedule(run)
+    idx = torch.randint(0, len(source), (cfg.train.batch_rays,), generator=gen, device=gen.device)
+    corr = run.trained.corrections
+    gate = RayGate() if corr is not None and corr.options.pose_rays == "lit" else None
+    batch, target = source.batch(idx) if gate is None else source.batch(idx, gate)
     result = net.render_rays(batch, cfg.sampling, train=True, generator=gen, occupancy=occ)
     loss, terms = net.photometric_loss(result, target)
     ctx = LossContext(step=run.step, total=run.total_iters or 0, rays=batch, result=result, target=target,
@@ -661,6 +714,10 @@ def _step(run: _Run) -> None:
     aux = net.auxiliary_losses(ctx)
     if cfg.train.distortion_weight > 0:
         aux["distortion"] = cfg.train.distortion_weight * distortion_loss(result.weights, result.edges)
+    if corr is not None:
+        aux["pose_prior"] = corr.prior_loss(float(terms.get("mse", loss.detach())), run.rays_per_image).to(loss.dtype)
+        if gate is not None:
+            gate.weights = corr.ray_weights(result, target)
     total = loss + sum(aux.values()) if aux else loss
     run.opt.zero_grad(set_to_none=True)
     if torch.isfinite(total):
@@ -668,6 +725,8 @@ def _step(run: _Run) -> None:
         if cfg.train.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.train.grad_clip)
         run.opt.step()
+        if corr is not None and corr.datum["mode"] == "mean":
+            corr.remove_common_translation()
     else:
         run.trained.skipped_steps += 1
     if occ is not None and run.step % cfg.sampling.occupancy_update_every == 0:
@@ -744,7 +803,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
                 iters: int | None = None, seed: int = 0, quality: str | None = None, anchors=None,
                 progress: bool | None = None, callback: Callable | None = None, checkpoint=None, resume=None,
                 device=None, checkpoint_seconds: float = CHECKPOINT_SECONDS, fingerprint: str | None = None,
-                **overrides) -> TrainedField:
+                poses=None, **overrides) -> TrainedField:
     """Train a field on the dataset directory ``dataset_dir``.
 
     Parameters
@@ -788,6 +847,12 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
     fingerprint:
         What the checkpoint records as the dataset's identity (default: :func:`dataset_fingerprint`
         of ``dataset_dir``; ``build`` passes its input dataset's when it trains on an adjusted copy).
+    poses:
+        Refine the cameras' pointing with the field: a :class:`~lunar_satnerf.pointing.PoseOptions`
+        (``True``: the defaults). Each batch's rays then pass through learnable per-camera
+        corrections (:mod:`lunar_satnerf.raysource`), optimised with the field and held by their
+        priors; they are :attr:`TrainedField.corrections` and part of the checkpoint. With
+        ``resume``: None takes the checkpoint's; other options are refused.
     **overrides:
         Flat configuration changes (:func:`lunar_satnerf.config.make_config`), e.g.
         ``kind="hash"``, ``hidden=64``, ``batch_rays=2048``, ``shading="lunar-lambert"``.
@@ -827,10 +892,11 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
                               f"{tuple(state['config']['options'].get('anchors', ()))!r}, not {anchors!r}; drop "
                               "--anchors to continue it, or build without --resume")
     cfg = _config(model, quality, seed, iters, state, overrides)
-    field_, opt, gen, data = _setup(ds, dataset_dir, cfg, state, dev, fingerprint)
+    poses = _pose_options(poses, state, resume)
+    field_, opt, gen, source = _setup(ds, dataset_dir, cfg, state, dev, fingerprint, poses)
     resumed = state is not None
     total_iters = cfg.train.iters if (iters is not None or max_seconds is None or resumed) else None
-    run = _Run(field_, opt, gen, data, total_iters, max_seconds, checkpoint=None if checkpoint is None else
+    run = _Run(field_, opt, gen, source, total_iters, max_seconds, checkpoint=None if checkpoint is None else
                Path(checkpoint), checkpoint_seconds=float(checkpoint_seconds), callback=callback,
                step=field_.step, seconds=field_.seconds, lr=learning_rate(cfg, field_.step, 0.0),
                last_record=field_.seconds, last_save=time.monotonic())
@@ -846,6 +912,27 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
     run.save()
     field_.model.eval()
     return field_
+
+
+def _pose_options(poses, state, resume):
+    """The run's :class:`~lunar_satnerf.pointing.PoseOptions` (or None); a resumed run keeps the
+    checkpoint's and refuses others."""
+    from .pointing import PoseOptions
+
+    if poses is True:
+        poses = PoseOptions()
+    if poses is not None and poses is not False and not isinstance(poses, PoseOptions):
+        raise ConfigError(f"poses must be a PoseOptions (or True / None), got {type(poses).__name__}")
+    poses = poses or None
+    if state is None:
+        return poses
+    saved = state.get("poses")
+    saved_opts = None if saved is None else PoseOptions.from_dict(saved["options"])
+    if poses is not None and poses != saved_opts:
+        what = "without pose refinement" if saved_opts is None else f"with pose options {saved_opts}"
+        raise ConfigError(f"--resume: the checkpoint {resume} was trained {what}; resume it with the same "
+                          "pose options (or none), or train without --resume")
+    return saved_opts
 
 
 def _progress_bar(enabled, total_iters, max_seconds):

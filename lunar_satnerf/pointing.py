@@ -61,7 +61,8 @@ SLOTS = {
 }
 #: what holds the scene while the corrections move: ``auto`` (``lola`` where the model anchors on
 #: LOLA shots, else ``mean``), ``lola`` (the model's LOLA height anchors hold the field, and the
-#: cameras follow it: no gauge of their own), ``mean`` (the corrections never translate the scene
+#: cameras follow it: no gauge of their own; with ``fix`` given, ``auto`` means the fixed cameras
+#: hold it, ``fixed``), ``mean`` (the corrections never translate the scene
 #: as a whole: :meth:`PointingCorrections.remove_common_translation` after every step), ``first``
 #: (the first training image's camera stays as given), ``image:NAME``, ``none`` (the priors
 #: alone); the DEM's offset against LOLA is solved after training (:mod:`lunar_satnerf.refine`)
@@ -102,7 +103,7 @@ class PoseOptions:
     datum: str = option_field("auto", "what holds the scene while the corrections move: the LOLA anchors of the "
                                       "model (lola), no net translation of the scene by the corrections (mean), the "
                                       "first training image's camera (first), an image's (image:NAME) or the priors "
-                                      "alone (none); auto: lola where the model anchors on LOLA, else mean",
+                                      "alone (none); auto: lola where the model anchors on LOLA, else the --fix cameras where given, else mean",
                               check=_datum_ok)
     fix: tuple = option_field((), "hold this image's camera as it is (an image name; repeatable)", metavar="IMAGE")
     pose_rays: str = option_field("all", "which rays move the corrections: all, or lit (the field sees the ground "
@@ -276,7 +277,7 @@ class PointingCorrections(nn.Module):
         #: the cameras the ``mean`` datum is taken over (set by :func:`build_corrections`: the
         #: training images; held-out views are registered to the trained field afterwards)
         self.register_buffer("in_gauge", torch.ones(n, dtype=torch.bool))
-        #: what holds the scene: ``{"mode": "lola" | "mean" | "image" | "none", "image": name or None}``
+        #: what holds the scene: ``{"mode": "lola" | "mean" | "image" | "fixed" | "none", "image": name or None}``
         self.datum = {"mode": "none", "image": None}
         self._gauge = None
 
@@ -413,8 +414,8 @@ def resolve_datum(options: PoseOptions, names, train_images, lola_used: bool = F
     model anchors on LOLA shots (``auto`` then means ``lola``; ``lola`` without them is refused)."""
     names = list(names)
     mode = options.datum
-    if mode == "auto":
-        mode = "lola" if lola_used else "mean"
+    if mode == "auto":  # cameras held as given (--fix) already hold the scene: no gauge of the others
+        mode = "lola" if lola_used else ("fixed" if options.fix else "mean")
     if mode == "lola" and not lola_used:
         raise ConfigError("--datum lola: the model does not anchor on LOLA shots here (the dataset has none, or "
                           "its anchors leave lola out); use --datum mean, or give the dataset altimetry")

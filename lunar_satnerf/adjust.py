@@ -56,7 +56,7 @@ from .dataset import Dataset, load_dataset
 from .errors import AdjustmentError, DatasetError, OutputError
 
 __all__ = ["AdjustOptions", "AdjustResult", "adjust_dataset", "adjusted_path", "bundle_options", "height_anchors",
-           "camera_truth_error", "LOSSES", "LOLA_SIGMA_M"]
+           "camera_truth_error", "camera_truth_errors", "LOSSES", "LOLA_SIGMA_M"]
 
 log = logging.getLogger("lunar_satnerf.adjust")
 
@@ -320,12 +320,12 @@ def height_anchors(dataset: Dataset, points: np.ndarray, radius_m: float):
                        reference_xyz=points[idx]), len(idx)
 
 
-def camera_truth_error(camera, true_camera, height_m: float, n: int = 21) -> float:
-    """RMS pixel distance between two cameras' projections of a ground grid, pixels.
+def camera_truth_errors(camera, true_camera, height_m: float, n: int = 21) -> np.ndarray:
+    """Pixel distances between two cameras' projections of a ground grid, pixels ``(m,)``.
 
     The ``n x n`` pixel-centre grid of ``true_camera`` is cast onto the sphere of height
-    ``height_m`` and projected by both cameras: ``sqrt(mean |P(g) - P_true(g)|^2)`` over the
-    points both project (NaN if none).
+    ``height_m`` and projected by both cameras: ``|P(g) - P_true(g)|`` at the points both
+    project (NaN-free; empty if none).
     """
     from cameras.triangulation import intersect_surface
 
@@ -334,7 +334,13 @@ def camera_truth_error(camera, true_camera, height_m: float, n: int = 21) -> flo
     o, d = true_camera.rays(np.stack([cc.ravel(), rr.ravel()], axis=-1))
     g = intersect_surface(o, d, true_camera.body, height_m)
     e = np.linalg.norm(camera.project(g) - true_camera.project(g), axis=1)
-    e = e[np.isfinite(e)]
+    return e[np.isfinite(e)]
+
+
+def camera_truth_error(camera, true_camera, height_m: float, n: int = 21) -> float:
+    """RMS of :func:`camera_truth_errors`, pixels (NaN if no point projects):
+    ``sqrt(mean |P(g) - P_true(g)|^2)``."""
+    e = camera_truth_errors(camera, true_camera, height_m, n)
     return float(np.sqrt(np.mean(e * e))) if e.size else float("nan")
 
 

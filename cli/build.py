@@ -14,6 +14,7 @@ EXAMPLES = """examples:
   lunar-dem build data/polar --out polar_build --quality fine --max-seconds 600
   lunar-dem build data/large --out data/large_build --resume          # after Ctrl-C
   lunar-dem build data/large --out nerf_build --model snerf --bundle-adjust --json
+  lunar-dem build data/polar --out polar_build --refine-poses       (cameras refined through the field first)
 
 writes OUT/dem.tif, albedo.tif, shadowfree.tif, uncertainty.tif, hillshade.tif (and error.tif
 for simulated data), quicklook.png and report.json (timings per stage, training curve, which
@@ -44,6 +45,9 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     p.add_argument("--max-seconds", type=float, default=None, help="wall-clock budget of training, seconds")
     p.add_argument("--iters", type=int, default=None, help="training iterations (default: the quality preset's)")
     p.add_argument("--bundle-adjust", action="store_true", help="refine the cameras from tie points first")
+    p.add_argument("--refine-poses", action="store_true",
+                   help="refine the cameras through the field first (render and compare; after --bundle-adjust when "
+                        "both are given), writing the refined dataset to OUT/refined/")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/field.pt")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an earlier build in --out (only a folder lunar-dem wrote), once the new one is complete")
@@ -67,7 +71,7 @@ def run(args) -> int:
 
     anchors = None if args.anchors is None else tuple(a for a in args.anchors.split(",") if a.strip())
     report = build(args.dataset, args.out, model=args.model, quality=args.quality, max_seconds=args.max_seconds,
-                   iters=args.iters, bundle_adjust=args.bundle_adjust, resume=args.resume,
+                   iters=args.iters, bundle_adjust=args.bundle_adjust, refine_poses=args.refine_poses, resume=args.resume,
                    overwrite=args.overwrite, seed=args.seed, anchors=anchors, posting_m=args.tr,
                    t_srs=args.t_srs, progress=progress_enabled(args), checkpoint_seconds=args.checkpoint_interval,
                    allow_outside_paths=args.allow_outside_paths)

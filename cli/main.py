@@ -32,6 +32,7 @@ SUBCOMMANDS = {
     "demo": "demo",
     "poses": "poses",
     "import-nerf": "import_nerf",
+    "refine-poses": "refine_poses",
 }
 
 EPILOG = """examples:

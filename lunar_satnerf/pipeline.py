@@ -11,6 +11,12 @@ Stages, each timed in the report's ``timings``:
 ``bundle_adjust`` (optional)
     tie points and bundle adjustment (:mod:`lunar_satnerf.adjust`); the field then trains on an
     adjusted copy of the manifest that points at the corrected cameras;
+``refine_poses`` (optional)
+    the cameras refined through the field itself (:mod:`lunar_satnerf.refine`: a first training
+    with learnable camera corrections, the held-out views registered to it, the DEM's 3-D offset
+    against LOLA applied), written as the dataset ``OUT/refined/`` (``scene.json`` pointing at the
+    refined cameras); after ``bundle_adjust`` when both are asked (tie points first, photometric
+    refinement after); the field then trains on ``OUT/refined/``;
 ``train``
     :func:`lunar_satnerf.train_field`, checkpointing to ``OUT/checkpoints/field.pt`` at least
     every ``checkpoint_seconds``; Ctrl-C or SIGTERM stops training cleanly, keeps the checkpoint
@@ -103,6 +109,8 @@ class BuildOptions:
     iters: int | None = None
     #: refine the cameras from tie points before training
     bundle_adjust: bool = False
+    #: refine the cameras through the field (render and compare) before training, into ``OUT/refined/``
+    refine_poses: bool = False
     #: continue from ``OUT/checkpoints/field.pt``
     resume: bool = False
     #: replace an earlier build in ``OUT`` (only a folder lunar-dem wrote; once the new one is complete)
@@ -344,7 +352,8 @@ def _swap_prefix(obj, old: str, new: str):
 
 
 #: the JSON files of a build folder that may hold absolute paths into it
-_BUILD_JSON = ("report.json", "bundle_adjust/scene.json", "bundle_adjust/bundle_report.json")
+_BUILD_JSON = ("report.json", "bundle_adjust/scene.json", "bundle_adjust/bundle_report.json", "refined/scene.json",
+               "refined/refine_report.json")
 
 
 def relocate_build(folder, old, new) -> None:
@@ -416,7 +425,7 @@ class _BuildDirs:
     def publish(self, products) -> None:
         from .outputs import publish, read_marker, write_marker
 
-        names = set(products) | {"checkpoints"} | ({"bundle_adjust"} if (self.work / "bundle_adjust").exists() else set())
+        names = set(products) | {"checkpoints"} | {d for d in ("bundle_adjust", "refined") if (self.work / d).exists()}
         if self.work == self.out:
             before = set((read_marker(self.out) or {}).get("products") or ())
             write_marker(self.out, "build", sorted(before | names), complete=True)
@@ -463,6 +472,28 @@ def _adjusted_dataset(ds: Dataset, out: Path, progress: bool) -> tuple[Path, dic
         return ba, json.loads((ba / "bundle_report.json").read_text())
     result = adjust_dataset(ds, ba, cameras_dir=ba / "cameras", write_manifest=True, progress=progress)
     return result.dataset_dir, result.report
+
+
+def _refined_dataset(train_dir: Path, out: Path, opts: BuildOptions, progress: bool) -> tuple[Path, dict]:
+    """Refine the cameras of the dataset ``train_dir`` into ``OUT/refined`` (its report's summary).
+
+    With the build's model, quality, seed, budget and overrides. As for ``bundle_adjust``, a
+    complete ``OUT/refined`` exists only on ``--resume``: its cameras are reused.
+    """
+    from .refine import REPORT_NAME, refine_poses
+
+    ref = out / "refined"
+    if (ref / "scene.json").is_file() and (ref / REPORT_NAME).is_file():
+        load_dataset(ref)
+        report = json.loads((ref / REPORT_NAME).read_text())
+    else:
+        model = opts.model or DEFAULT_MODEL
+        report = refine_poses(train_dir, ref, model=model, quality=opts.quality, seed=int(opts.seed), iters=opts.iters,
+                              max_seconds=opts.max_seconds, progress=progress, overrides=dict(opts.overrides)).report
+    summary = {k: report.get(k) for k in ("summary", "lola", "datum", "training", "common_translation_m")}
+    summary["images"] = [{k: e.get(k) for k in ("name", "status", "correction_px", "truth_error_before_px",
+                                                 "truth_error_after_px")} for e in report["images"]]
+    return ref, {"dataset": str(ref), "report": str(ref / REPORT_NAME), **summary}
 
 
 def _grid(trained, planned):
@@ -683,6 +714,8 @@ def _extract_and_report(ds: Dataset, trained, dirs: _BuildDirs, opts: BuildOptio
         }
         if ctx["ba_report"] is not None:
             report["bundle_adjust"] = ctx["ba_report"]
+        if ctx["refine_report"] is not None:
+            report["refine_poses"] = ctx["refine_report"]
         report = json_ready(_swap_prefix(report, str(dirs.work), str(dirs.out)))
         (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
         products_written = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
@@ -751,7 +784,7 @@ def build(dataset_dir, out_dir, options: BuildOptions | None = None, **changes) 
     """
     opts = replace(options or BuildOptions(), **changes)
     progress = sys.stderr.isatty() if opts.progress is None else bool(opts.progress)
-    ctx = {"t0": time.perf_counter(), "timings": {}, "progress": progress, "ba_report": None}
+    ctx = {"t0": time.perf_counter(), "timings": {}, "progress": progress, "ba_report": None, "refine_report": None}
     try:
         ds, plan, checks, fingerprint = _load(dataset_dir, out_dir, opts)
     except Interrupted:
@@ -770,6 +803,10 @@ def build(dataset_dir, out_dir, options: BuildOptions | None = None, **changes) 
             t = time.perf_counter()
             ctx["train_dir"], ctx["ba_report"] = _adjusted_dataset(ds, dirs.work, progress)
             ctx["timings"]["bundle_adjust"] = time.perf_counter() - t
+        if opts.refine_poses:
+            t = time.perf_counter()
+            ctx["train_dir"], ctx["refine_report"] = _refined_dataset(ctx["train_dir"], dirs.work, opts, progress)
+            ctx["timings"]["refine_poses"] = time.perf_counter() - t
         t = time.perf_counter()
         trained = _train(ctx["train_dir"], dirs, opts, fingerprint, progress)
         ctx["timings"]["train"] = time.perf_counter() - t

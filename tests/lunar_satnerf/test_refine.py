@@ -126,6 +126,7 @@ def held_out_dark(tmp_path_factory):
     return _held_out(tmp_path_factory.mktemp("dark"), 40.0, 2.0)
 
 
+@pytest.mark.slow
 def test_a_view_under_a_sun_90_degrees_away_registers(held_out):
     ds_path, field, _ = held_out
     ds = load_dataset(ds_path)
@@ -138,6 +139,7 @@ def test_a_view_under_a_sun_90_degrees_away_registers(held_out):
     assert max(err[:4]) < 1e-6  # the training views (true cameras, corrections held) are untouched
 
 
+@pytest.mark.slow
 def test_a_view_whose_scene_is_40_percent_shadow_registers(held_out_dark):
     ds_path, field, shadow = held_out_dark
     assert 0.35 < shadow < 0.5, shadow
@@ -151,6 +153,7 @@ def test_a_view_whose_scene_is_40_percent_shadow_registers(held_out_dark):
 # ---- joint refinement ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_one_biased_camera_is_corrected_and_the_others_stay(tmp_path):
     """5 px on one camera, none on the others, LOLA shots of the terrain: the joint refinement
     (the LOLA datum: the shots hold the field, the cameras follow it) brings the biased camera
@@ -168,6 +171,7 @@ def test_one_biased_camera_is_corrected_and_the_others_stay(tmp_path):
     assert r.report["images"][3]["status"] == "refined"
 
 
+@pytest.mark.slow
 def test_a_single_view_of_a_flat_area_is_held_by_the_prior(tmp_path):
     """One view of flat, textured ground, 12 px off: nothing but the prior says where it points.
     Even with no datum (the correction free to follow the field), the Laplace fusion returns it
@@ -187,6 +191,7 @@ def test_a_single_view_of_a_flat_area_is_held_by_the_prior(tmp_path):
     assert e["truth_error_after_px"]["median"] == pytest.approx(e["truth_error_before_px"]["median"], abs=0.5)
 
 
+@pytest.mark.slow
 def test_jitter_is_not_absorbed_and_the_residual_is_reported(tmp_path):
     """A pushbroom whose attitude jitters (sinusoids of 1.5 px the constant correction cannot
     follow) and is delivered without it: the refined correction stays below the jitter, the error

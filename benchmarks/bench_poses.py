@@ -54,6 +54,8 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -233,7 +235,7 @@ def camera_errors(ds_true, trained_on: Path) -> dict:
     for i, rec in enumerate(ds_true.images):
         if rec.name in by_name:
             per[rec.name] = truth_errors(used.load_camera(by_name[rec.name]), ds_true.load_camera(i, true=True), mid)
-    return {"median": float(sorted(v["median"] for v in per.values())[len(per) // 2]) if per else None,
+    return {"median": float(np.median([v["median"] for v in per.values()])) if per else None,
             "max": max((v["max"] for v in per.values()), default=None), "per_camera": per}
 
 
@@ -308,14 +310,23 @@ def fmt_num(v, nd: int = 3) -> str:
 
 
 def _px(e) -> str:
-    return "-" if not e else f"{fmt_num(e['median'], 2)} / {fmt_num(e['max'], 2)}"
+    return "-" if not e else f"{fmt_num(_median(e), 2)} / {fmt_num(e['max'], 2)}"
+
+
+def _median(e) -> float:
+    """The median of a row's per-camera medians (recomputed: rows of an earlier version stored the upper
+    middle value for an even count)."""
+    per = e.get("per_camera") or {}
+    return float(np.median([v["median"] for v in per.values()])) if per else e["median"]
 
 
 def collect_refine(work: Path) -> tuple[list[dict], dict]:
     rows = [json.loads(f.read_text()) for f in sorted((work / "refine_rows").glob("*.json"))]
     scenes = {json.loads(f.read_text())["name"]: json.loads(f.read_text())
               for f in sorted((work / "refine_scenes").glob("*.json"))}
-    order = {n: i for i, n in enumerate(list(REFINE_SCENES) + list(SMOKE_REFINE_SCENES))}
+    order = {}
+    for i, n in enumerate(list(REFINE_SCENES) + list(SMOKE_REFINE_SCENES)):
+        order.setdefault(n, i)
     rows.sort(key=lambda r: (order.get(r["scene"], 99), list(METHODS).index(r["method"])))
     return rows, scenes
 
@@ -336,13 +347,22 @@ def refine_lines(rows: list[dict], scenes: dict, meta: dict) -> list[str]:
         suns = sc.get("sun_azimuths_deg") or []
         spread = "one" if len({round(a or 0) for a in suns}) == 1 else f"{min(suns):.0f}-{max(suns):.0f}" if suns else "-"
         bias = "3 px + 2 GSD" if r.get("bias_px") is None else f"{r['bias_px']} px"
-        note = r.get("error", "") if r["status"] != "ok" else (
+        note = _short_error(r.get("error", "")) if r["status"] != "ok" else (
             f"LOLA shift {r['lola']['shift_m']:.2f} m" if r.get("lola") else "")
         lines.append(f"| {r['scene']} | {bias} | {spread} | {r['method']} | {_px(r.get('camera_before'))} | "
                      f"{_px(r.get('camera_after'))} | {fmt_num(r.get('mae_m'))} | {fmt_num(r.get('nmad_m'))} | "
                      f"{fmt_num(r.get('correction_s'), 0)} | {fmt_num(r.get('total_s'), 0)} | {note} |")
+    have = {(r["scene"], r["method"]) for r in rows}
+    missing = [f"{n} {m}" for n in REFINE_SCENES for m in METHODS if (n, m) not in have]
+    if missing and not all(r["scene"] in SMOKE_REFINE_SCENES and r["scene"] not in REFINE_SCENES for r in rows):
+        lines += ["", f"Not measured (no saved row): {', '.join(missing)}."]
     lines += [""] + done_when_lines(rows)
     return lines
+
+
+def _short_error(text: str) -> str:
+    """A failed row's error without the dataset path it starts with."""
+    return text.split(": ", 1)[1] if text.startswith("/") and ": " in text else text
 
 
 def done_when_lines(rows: list[dict]) -> list[str]:
@@ -354,7 +374,7 @@ def done_when_lines(rows: list[dict]) -> list[str]:
         if not (true and ref):
             out.append(f"- `{scene}`: not run.")
             continue
-        med = ref["camera_after"]["median"]
+        med = _median(ref["camera_after"])
         ratio = ref["mae_m"] / true["mae_m"]
         worse = None if biased is None else biased["mae_m"] / true["mae_m"]
         ok = med < DONE_MEDIAN_PX and ratio < limit and (worse is None or worse > ratio)

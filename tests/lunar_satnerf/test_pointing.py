@@ -54,6 +54,10 @@ def test_datum_names_are_checked_against_the_images(pinhole):
         build_corrections(ds, cams, PoseOptions(datum="lola"), norm, [0, 1, 2])
     with pytest.raises(ConfigError, match="--fix 'v9'"):
         build_corrections(ds, cams, PoseOptions(fix=("v9",)), norm, [0, 1, 2])
+    # --fix cameras hold the scene: the mean gauge (which would take a lone free camera's whole
+    # correction away each step) is not applied
+    corr = build_corrections(ds, cams, PoseOptions(fix=("view00", "view01")), norm, [0, 1, 2])
+    assert corr.datum == {"mode": "fixed", "image": None} and corr.fixed == (0, 1)
     corr = build_corrections(ds, cams, PoseOptions(datum="image:view01"), norm, [0, 1, 2])
     assert corr.fixed == (1,) and corr.datum == {"mode": "image", "image": "view01"}
     assert torch.all(corr.active[1] == 0) and torch.all(corr.active[0, :3] == 1)

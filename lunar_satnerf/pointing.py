@@ -64,10 +64,9 @@ SLOTS = {
 #: cameras follow it: no gauge of their own; with ``fix`` given, ``auto`` means the fixed cameras
 #: hold it, ``fixed``), ``mean`` (the corrections never translate the scene
 #: as a whole: :meth:`PointingCorrections.remove_common_translation` after every step), ``first``
-#: (the first training image's camera stays as given), ``image:NAME``, ``lola-mean`` (both: the
-#: LOLA anchors hold the heights and the mean gauge the block's translation), ``none`` (the priors
+#: (the first training image's camera stays as given), ``image:NAME``, ``none`` (the priors
 #: alone); the DEM's offset against LOLA is solved after training (:mod:`lunar_satnerf.refine`)
-DATUMS = ("auto", "lola", "lola-mean", "mean", "first", "none")
+DATUMS = ("auto", "lola", "mean", "first", "none")
 N_SLOTS = 12
 
 
@@ -103,9 +102,8 @@ class PoseOptions:
                                             "corrections move", ge=0, lt=1)
     datum: str = option_field("auto", "what holds the scene while the corrections move: the LOLA anchors of the "
                                       "model (lola), no net translation of the scene by the corrections (mean), the "
-                                      "first training image's camera (first), an image's (image:NAME), the LOLA anchors "
-                                      "and no net translation (lola-mean) or the priors alone (none); auto: lola where "
-                                      "the model anchors on LOLA, else the --fix cameras where given, else mean",
+                                      "first training image's camera (first), an image's (image:NAME) or the priors "
+                                      "alone (none); auto: lola where the model anchors on LOLA, else the --fix cameras where given, else mean",
                               check=_datum_ok)
     fix: tuple = option_field((), "hold this image's camera as it is (an image name; repeatable)", metavar="IMAGE")
     pose_rays: str = option_field("all", "which rays move the corrections: all, or lit (the field sees the ground "
@@ -418,8 +416,8 @@ def resolve_datum(options: PoseOptions, names, train_images, lola_used: bool = F
     mode = options.datum
     if mode == "auto":  # cameras held as given (--fix) already hold the scene: no gauge of the others
         mode = "lola" if lola_used else ("fixed" if options.fix else "mean")
-    if mode in ("lola", "lola-mean") and not lola_used:
-        raise ConfigError(f"--datum {mode}: the model does not anchor on LOLA shots here (the dataset has none, or "
+    if mode == "lola" and not lola_used:
+        raise ConfigError("--datum lola: the model does not anchor on LOLA shots here (the dataset has none, or "
                           "its anchors leave lola out); use --datum mean, or give the dataset altimetry")
     fixed = []
     datum = {"mode": mode, "image": None}

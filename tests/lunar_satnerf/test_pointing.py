@@ -175,14 +175,3 @@ def test_image_space_kinds_keep_their_own_source_path(tmp_path):
     b, t = src.batch(torch.arange(50))
     a, _ = StoredRays(rays).batch(torch.arange(50))
     torch.testing.assert_close(b.dirs, a.dirs, atol=2e-6, rtol=0)
-
-
-def test_lola_mean_datum_needs_lola_and_keeps_the_mean_gauge():
-    from lunar_satnerf.pointing import resolve_datum
-
-    names, train = ["a", "b", "c"], [0, 1, 2]
-    assert resolve_datum(PoseOptions(datum="lola-mean"), names, train, lola_used=True) == (
-        {"mode": "lola-mean", "image": None}, [])
-    assert resolve_datum(PoseOptions(), names, train, lola_used=True)[0]["mode"] == "lola"
-    with pytest.raises(ConfigError, match="--datum lola-mean: the model does not anchor on LOLA shots"):
-        resolve_datum(PoseOptions(datum="lola-mean"), names, train, lola_used=False)

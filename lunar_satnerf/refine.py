@@ -7,10 +7,11 @@ rays of every batch passing through learnable camera corrections
 (:mod:`lunar_satnerf.pointing`, :mod:`lunar_satnerf.raysource`), refines the pointing by render
 and compare. :func:`refine_poses` does, for a dataset:
 
-1. **relative orientation**: trains the field with pose refinement
-   (:func:`lunar_satnerf.train_field` ``poses=``), without absolute anchors by default (a LOLA
-   height anchor fights cameras that are still misregistered); the corrections together never
-   translate the scene (the ``mean`` datum of :class:`~lunar_satnerf.pointing.PoseOptions`);
+1. **joint refinement**: trains the field with pose refinement
+   (:func:`lunar_satnerf.train_field` ``poses=``); by default the model anchors on the
+   dataset's LOLA shots (``RefineOptions.anchors``) and the cameras follow the field they hold
+   (the ``auto`` datum of :class:`~lunar_satnerf.pointing.PoseOptions` is then ``lola``;
+   without shots it is ``mean``: the corrections together never translate the scene);
 2. **held-out views** are registered to the trained field (their corrections alone move, the
    field frozen: :func:`register_views`), so every camera of the dataset is refined while the
    field never saw those images;

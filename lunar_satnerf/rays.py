@@ -353,11 +353,12 @@ class SceneNormalization:
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
     # ---- rays ----------------------------------------------------------------------------
-    def normalize_rays_local(self, origins, dirs, lateral: bool = True) -> RayBundle:
+    def normalize_rays_local(self, origins, dirs, lateral=True) -> RayBundle:
         """Local-frame rays (metres, unit or not) -> :class:`RayBundle` in the normalised frame.
 
-        ``lateral=False`` keeps rays that leave the scene through its sides unclipped (only the
-        slab bounds them).
+        ``lateral`` clips the segments to the scene's bounds plus 2 % (``True``), to a given
+        ``(e_min, e_max, n_min, n_max)`` box in local metres, or not at all (``False``: rays that
+        leave the scene through its sides are bounded by the slab only).
         """
         from cameras._checks import as_points
 
@@ -374,8 +375,7 @@ class SceneNormalization:
         o2 = o + t_shift[:, None] * d
         to = torch.from_numpy(np.ascontiguousarray(o2))
         td = torch.from_numpy(np.ascontiguousarray(d))
-        lat = (*self.east_pad, *self.north_pad) if lateral else None
-        near, far, valid, floor = slab_interval(to, td, self.radius, self.altitude, lat,
+        near, far, valid, floor = slab_interval(to, td, self.radius, self.altitude, self.lateral_box(lateral),
                                                 t_min=torch.from_numpy(-t_shift))
         valid = valid.numpy() & ~bad
         floor = floor.numpy() & valid
@@ -395,7 +395,19 @@ class SceneNormalization:
         w = 0.02 * (self.north[1] - self.north[0])
         return (self.north[0] - w, self.north[1] + w)
 
-    def normalize_rays(self, origins_body, dirs_body, lateral: bool = True) -> RayBundle:
+    def lateral_box(self, lateral) -> tuple[float, float, float, float] | None:
+        """The east/north clipping box (local metres) that ``lateral`` names: ``True`` the bounds
+        plus 2 %, ``False`` none, or an explicit ``(e_min, e_max, n_min, n_max)``."""
+        if lateral is True:
+            return (*self.east_pad, *self.north_pad)
+        if lateral is False or lateral is None:
+            return None
+        box = tuple(float(v) for v in lateral)
+        if len(box) != 4 or not (box[0] < box[1] and box[2] < box[3]):
+            raise ConfigError(f"a lateral box is (e_min, e_max, n_min, n_max) with min < max, got {lateral!r}")
+        return box
+
+    def normalize_rays(self, origins_body, dirs_body, lateral=True) -> RayBundle:
         """Body-fixed rays (metres, float64) -> :class:`RayBundle` in the normalised frame."""
         frame = self.frame
         return self.normalize_rays_local(frame.to_local(origins_body), frame.dirs_to_local(dirs_body), lateral)
@@ -433,8 +445,7 @@ def slab_interval_normalized(norm: SceneNormalization, origins, dirs, lateral: b
                                                                              device=origins.device)
     d = dirs.detach().to(torch.float64)
     d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    lat = (*norm.east_pad, *norm.north_pad) if lateral else None
-    near, far, valid, floor = slab_interval(o, d, norm.radius, norm.altitude, lat)
+    near, far, valid, floor = slab_interval(o, d, norm.radius, norm.altitude, norm.lateral_box(lateral))
     s = norm.scale
     return (near / s).to(origins.dtype), (far / s).to(origins.dtype), valid, floor
 
@@ -443,18 +454,20 @@ def slab_interval_normalized(norm: SceneNormalization, origins, dirs, lateral: b
 # rays of a camera / a dataset
 
 
-def camera_rays(camera, norm: SceneNormalization, step: float = 1.0, pix=None) -> tuple[RayBundle, tuple[int, int]]:
+def camera_rays(camera, norm: SceneNormalization, step: float = 1.0, pix=None,
+                lateral=True) -> tuple[RayBundle, tuple[int, int]]:
     """Rays of every pixel centre of ``camera`` (or of ``pix`` ``(..., 2)``), normalised.
 
     Returns the bundle (rows-major order) and the ``(rows, cols)`` shape of the pixel grid
-    (``step`` > 1 renders a reduced image).
+    (``step`` > 1 renders a reduced image). ``lateral``: the clipping box
+    (:meth:`SceneNormalization.lateral_box`).
     """
     if pix is None:
         pix = camera.pixel_grid(step)
     pix = np.asarray(pix, dtype=np.float64)
     shape = pix.shape[:-1]
     o, d = camera.rays(pix.reshape(-1, 2))
-    return norm.normalize_rays(o, d), tuple(int(s) for s in shape)
+    return norm.normalize_rays(o, d, lateral), tuple(int(s) for s in shape)
 
 
 @dataclass
@@ -495,12 +508,14 @@ class ImageRays:
 
 
 def dataset_rays(dataset, norm: SceneNormalization, indices, intensity_scale: float | None = None,
-                 max_rays_per_image: int | None = None, seed: int = 0) -> ImageRays:
+                 max_rays_per_image: int | None = None, seed: int = 0, lateral=True) -> ImageRays:
     """Rays of the images ``indices`` of ``dataset`` that see the ground inside the scene.
 
-    Pixels whose ray misses the slab, leaves through the sides, or whose value is not finite are
-    dropped. ``intensity_scale`` defaults to the 99.9th percentile of the kept pixels (1 where
-    they are all 0). ``max_rays_per_image`` keeps a random subset (seeded) per image.
+    Pixels whose ray misses the slab, leaves through the sides of the lateral box (``lateral``:
+    the scene's bounds plus 2 % by default, or a box of :meth:`SceneNormalization.lateral_box`),
+    or whose value is not finite are dropped. ``intensity_scale`` defaults to the 99.9th
+    percentile of the kept pixels (1 where they are all 0). ``max_rays_per_image`` keeps a
+    random subset (seeded) per image.
     """
     indices = list(indices)
     if not indices:
@@ -516,7 +531,7 @@ def dataset_rays(dataset, norm: SceneNormalization, indices, intensity_scale: fl
         if max_rays_per_image is not None and len(vals) > max_rays_per_image:
             sel = np.sort(rng.choice(len(vals), size=max_rays_per_image, replace=False))
             pix, vals = pix[sel], vals[sel]
-        bundle, _ = camera_rays(cam, norm, pix=pix)
+        bundle, _ = camera_rays(cam, norm, pix=pix, lateral=lateral)
         keep = bundle.floor & np.isfinite(vals)
         parts.append((i, bundle, vals, pix, keep))
     kept_vals = np.concatenate([v[k] for _, _, v, _, k in parts])

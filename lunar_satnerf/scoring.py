@@ -21,7 +21,26 @@ import numpy as np
 
 from .errors import DatasetError
 
-__all__ = ["TruthScorer", "plane_residuals", "l1_plane_residuals"]
+__all__ = ["TruthScorer", "plane_residuals", "l1_plane_residuals", "central_mask", "CENTRAL_SHARE",
+           "OCCLUSION_STEPS"]
+
+#: the share of a grid's rows and columns, about its centre, whose cells count as "central"
+CENTRAL_SHARE = 0.8
+#: samples of the march from a ground point toward a camera that tests for occluding terrain
+OCCLUSION_STEPS = 48
+
+
+def central_mask(shape, share: float = CENTRAL_SHARE) -> np.ndarray:
+    """Boolean ``shape`` mask of the central ``share`` of a grid's rows and of its columns.
+
+    >>> central_mask((5, 5), 0.6).sum()
+    np.int64(9)
+    """
+    rows, cols = shape
+    m = np.zeros(shape, dtype=bool)
+    r0, c0 = int(round(rows * (1 - share) / 2)), int(round(cols * (1 - share) / 2))
+    m[r0:rows - r0, c0:cols - c0] = True
+    return m
 
 
 def plane_residuals(east: np.ndarray, north: np.ndarray, heights: np.ndarray) -> np.ndarray:
@@ -114,6 +133,93 @@ class TruthScorer:
         """Residuals of the L1 best-fit plane to the truth on ``grid`` (:func:`l1_plane_residuals`)."""
         self._truth_on(grid)
         return self._l1_cache[(tuple(grid.transform)[:6], grid.shape, grid.crs.to_wkt())]
+
+    def views_seeing(self, grid, indices=None) -> np.ndarray:
+        """How many views see each cell's truth surface point, ``(rows, cols)`` int.
+
+        A view sees a point when the point projects inside its image
+        (:func:`lunar_satnerf.surface.footprint.views_covering`) and no truth terrain rises above
+        the line from the point toward the camera (a march of :data:`OCCLUSION_STEPS`
+        geometrically spaced samples from a GSD away up to the truth's highest point). ``indices``
+        defaults to the training views. NaN truth cells count 0.
+        """
+        from cameras import LocalFrame, lonlat_to_xyz
+        from .surface.footprint import views_covering
+
+        ds = self.dataset
+        indices = ds.split_indices("train") if indices is None else list(indices)
+        ref = self.truth_on(grid)
+        lon, lat = grid.lonlat()
+        ok = np.isfinite(ref)
+        body = lonlat_to_xyz(lon[ok], lat[ok], ref[ok], ds.body)
+        cams = {i: ds.load_camera(i) for i in indices}
+        seen = views_covering(ds, indices, body, cams)
+        lon0, lat0, _ = ds.site
+        frame = LocalFrame(lon0, lat0, 0.0, ds.body)
+        top = float(np.nanmax(self.truth.heights))
+        gsd = float(ds.gsd_m)
+        p = frame.to_local(body)
+        for k, i in enumerate(indices):
+            sel = np.flatnonzero(seen[k])
+            if sel.size == 0:
+                continue
+            pix = cams[i].project(body[sel])
+            _, dirs = cams[i].rays(pix)
+            up = -frame.dirs_to_local(dirs)                       # from the ground toward the camera
+            rise = np.maximum(up[:, 2], 1e-3)
+            dist = np.geomspace(gsd, max((top - ref[ok][sel].min()) / rise.min(), 2 * gsd), OCCLUSION_STEPS)
+            q = p[sel, None, :] + dist[None, :, None] * up[:, None, :]
+            qlon, qlat, qh = frame.local_to_lonlat(q)
+            with np.errstate(invalid="ignore"):
+                hidden = np.any(self.truth.sample(qlon, qlat) > qh, axis=1)
+            seen[k, sel[hidden]] = False
+        out = np.zeros(ref.shape, dtype=int)
+        out[ok] = seen.sum(0)
+        return out
+
+    def coverage(self, dem, min_views: int = 2, share: float = CENTRAL_SHARE) -> dict:
+        """How much of the ground the images show the DEM gives a height for.
+
+        Over the central ``share`` of ``dem``'s grid (:func:`central_mask`): ``seen`` the cells
+        seen by at least ``min_views`` training views (:meth:`views_seeing`), ``covered`` those of
+        them where the DEM is finite, ``share`` their ratio; ``central`` the central cells and
+        ``seen_share`` the share of them that are seen.
+        """
+        central = central_mask(dem.grid.shape, share)
+        seen = central & (self.views_seeing(dem.grid) >= min_views)
+        covered = seen & np.isfinite(np.asarray(dem.heights, dtype=np.float64))
+        n_seen = int(seen.sum())
+        return {"central": int(central.sum()), "seen": n_seen, "covered": int(covered.sum()),
+                "share": covered.sum() / n_seen if n_seen else float("nan"),
+                "seen_share": n_seen / max(int(central.sum()), 1), "min_views": int(min_views)}
+
+    def calibration(self, dem, sigma: np.ndarray) -> dict:
+        """How well an uncertainty layer ``sigma`` (m, on ``dem``'s grid) describes ``dem``'s errors.
+
+        Over cells where both are finite: ``spearman`` the rank correlation of ``sigma`` with
+        ``|error|`` (does the layer say where the DEM is worse?), ``within_1sigma`` /
+        ``within_2sigma`` the shares of errors inside one / two sigma (68 % / 95 % for a
+        calibrated Gaussian layer), ``median_sigma``; where the truth has a shadow map, the
+        median sigma and MAE on the cells lit in every view and in shadow in every view.
+        """
+        from scipy.stats import spearmanr
+
+        err = np.abs(self.errors(dem))
+        sig = np.asarray(sigma, dtype=np.float64)
+        ok = np.isfinite(err) & np.isfinite(sig)
+        if ok.sum() < 3:
+            raise DatasetError("the DEM and its uncertainty layer share fewer than 3 valid cells")
+        out = {"n": int(ok.sum()), "spearman": float(spearmanr(sig[ok], err[ok])[0]),
+               "within_1sigma": float(np.mean(err[ok] <= sig[ok])), "within_2sigma": float(np.mean(err[ok] <= 2 * sig[ok])),
+               "median_sigma": float(np.median(sig[ok]))}
+        shadow = self._truth_on(dem.grid)[2]
+        if shadow is not None:
+            for name, mask in (("lit", shadow <= 0.0), ("shadowed", shadow >= 1.0)):
+                sel = ok & mask
+                out[name] = ({"n": int(sel.sum()), "median_sigma": float(np.median(sig[sel])),
+                              "mae": float(np.mean(err[sel])), "within_1sigma": float(np.mean(err[sel] <= sig[sel]))}
+                             if sel.sum() >= 3 else None)
+        return out
 
     def score(self, dem) -> dict:
         """Statistics of ``dem`` minus truth, with the plane baseline and lit/shadow splits.

@@ -243,7 +243,7 @@ class TrainedField:
         """
         from .rays import camera_rays
 
-        bundle, shape = camera_rays(camera, self.normalization, step=step)
+        bundle, shape = camera_rays(camera, self.normalization, step=step, lateral=self.model.lateral_bounds or True)
         out = self.render_rays(bundle, sun_direction, image=image, shadow_free=shadow_free, chunk=chunk)
         return {k: v.reshape(shape) for k, v in out.items()}
 
@@ -628,6 +628,10 @@ def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint) -> tuple:
     field_._dataset = ds
     field_.fingerprint = fingerprint
     net = field_.model
+    if net.lateral_bounds is not None:  # the model learns beyond the bounds: the rays of all it covers
+        rays = dataset_rays(ds, norm, train_idx, intensity_scale=rays.intensity_scale,
+                            max_rays_per_image=cfg.train.max_rays_per_image or None, seed=cfg.seed,
+                            lateral=net.lateral_bounds)
     net.train()
     opt = torch.optim.Adam(net.param_groups(cfg.train.lr, cfg.train.grid_lr_scale), lr=cfg.train.lr,
                            betas=(0.9, 0.99), eps=cfg.train.adam_eps)

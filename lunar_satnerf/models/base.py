@@ -233,6 +233,13 @@ class FieldModel(nn.Module, abc.ABC):
         (``{}``: learned radiance, no reflectance model)."""
         return {}
 
+    @property
+    def lateral_bounds(self):
+        """``(e_min, e_max, n_min, n_max)`` (local metres) the training rays are clipped to, or
+        ``None``: the scene's bounds plus 2 % (what encodings of the scene box cover). A 2.5-D
+        height field can learn all the ground its views see, beyond the bounds."""
+        return None
+
     def uncertainty_layer(self, field_, grid):
         """The model's own height uncertainty (m) on ``grid`` ``(rows, cols)``, or ``None``: then
         the products' uncertainty is the depth spread of the rendering weights."""

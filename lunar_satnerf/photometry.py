@@ -26,6 +26,12 @@ Models (select by name with :func:`reflectance`; :data:`REFLECTANCE_MODELS`)
   clamped to [0, 1] (the cubic leaves that range only beyond ~104 deg of phase).
 * ``"hapke"``: see :func:`hapke`.
 
+A fifth, *parametric* form is learned per scene where no model is given
+(:class:`LunarLambertFamily`): lunar-Lambert whose ``L(alpha)`` departs from McEwen's by a
+learned offset and slope, times a learned phase factor ``f(alpha)``. It holds Lambert
+(``L = 0``), Lommel-Seeliger (``L = 1``) and McEwen's lunar-Lambert exactly and approximates
+Hapke's function over one scene's phase angles.
+
 >>> import numpy as np
 >>> float(lunar_lambert(np.float64(1.0), np.float64(1.0), np.float64(0.0)))
 1.0
@@ -51,6 +57,8 @@ __all__ = [
     "reflectance",
     "photometric_angles",
     "check_model",
+    "LunarLambertFamily",
+    "hapke_phase_slope",
 ]
 
 #: the selectable reflectance models, by name
@@ -265,6 +273,98 @@ def reflectance(model: str, mu0, mu, alpha_deg, **params):
 
         raise ConfigError(f"reflectance model {model!r} takes no parameters, got {sorted(params)}")
     return _MODEL_FUNCS[model](mu0, mu, alpha_deg, **params)
+
+
+def hapke_phase_slope(alpha_deg: float, span_deg: float = 10.0, **params) -> float:
+    """Log-slope per 60 deg of phase of Hapke's brightness relative to McEwen's lunar-Lambert.
+
+    ``d ln(R_hapke / R_lunar-lambert) / d alpha`` times 60 deg at ``alpha_deg``, for the mirror
+    geometry ``mu0 = mu = cos(alpha / 2)`` (a flat surface seen and lit at half the phase angle
+    from its normal each), by a central difference over ``span_deg``; Hapke's parameters default
+    to :data:`HAPKE_DEFAULTS`. It is the prior mean of :class:`LunarLambertFamily`'s phase
+    slope: the lunar phase curve of the Hapke parameters that lunar work uses.
+
+    >>> round(hapke_phase_slope(60.0), 3)
+    -0.099
+    """
+    def log_ratio(a):
+        a = min(max(a, 0.5), 150.0)
+        m = math.cos(math.radians(a / 2.0))
+        return math.log(float(hapke(m, m, a, **params)) / float(lunar_lambert(m, m, a)))
+
+    return (log_ratio(alpha_deg + span_deg / 2) - log_ratio(alpha_deg - span_deg / 2)) / span_deg * 60.0
+
+
+class LunarLambertFamily:
+    r"""Lunar-Lambert with a learned ``L(alpha)`` and phase factor: a photometric function whose
+    few parameters are fitted per scene.
+
+    .. math::
+
+        R = f(\alpha) \Big[ \frac{2 L(\alpha) \mu_0}{\mu_0 + \mu} + (1 - L(\alpha)) \mu_0 \Big],
+        \quad L(\alpha) = \operatorname{clip}\big(L_{McEwen}(\alpha) + l_0 + l_1 a, 0, 1\big),
+        \quad f(\alpha) = \exp(f_1 a),
+
+    with ``a = (alpha - alpha_ref) / 60 deg`` and ``alpha_ref`` the scene's median phase (so
+    ``f = 1`` there and the albedo keeps the overall brightness). ``theta = (l0, l1, f1)``: at 0 it
+    is McEwen's (1991) lunar-Lambert; ``l0 = 1 - L_McEwen`` gives Lommel-Seeliger, ``L = 0`` Lambert.
+
+    Priors (:attr:`prior_mean`, :attr:`prior_sigma`), from the lunar literature: ``L`` about
+    McEwen's (1991) polynomial ``L(alpha) = 1 - 0.019 alpha + 2.42e-4 alpha^2 - 1.46e-6 alpha^3``
+    (DESIGN.md), with a width (0.5 for ``l0``, 0.5 per 60 deg for ``l1``) that admits the Lambert
+    and Lommel-Seeliger limits; the phase slope about the one Hapke's function with the lunar
+    parameters of the Ames Stereo Pipeline's ``sfs`` (w 0.68, b 0.17, c 0.62, B0 0.52, h 0.52;
+    Johnson et al. 2006, McGuire & Hapke 1995) shows relative to lunar-Lambert at
+    ``alpha_ref`` (:func:`hapke_phase_slope`), with a width of 1 e-fold per 60 deg.
+
+    Parameters
+    ----------
+    theta:
+        ``(3,)`` tensor or array ``(l0, l1, f1)``.
+    alpha_ref_deg:
+        Reference phase angle, degrees.
+
+    >>> fam = LunarLambertFamily(np.zeros(3), 40.0)
+    >>> bool(np.isclose(fam(0.8, 0.9, 40.0), lunar_lambert(0.8, 0.9, 40.0)))
+    True
+    """
+
+    #: names of the parameters, in order
+    NAMES = ("L_offset", "L_slope_per_60deg", "phase_slope_per_60deg")
+    #: prior widths of ``(l0, l1, f1)``
+    SIGMA = (0.5, 0.5, 1.0)
+
+    def __init__(self, theta, alpha_ref_deg: float):
+        self.theta = theta
+        self.alpha_ref_deg = float(alpha_ref_deg)
+
+    @property
+    def prior_mean(self) -> tuple[float, float, float]:
+        return (0.0, 0.0, hapke_phase_slope(self.alpha_ref_deg))
+
+    @property
+    def prior_sigma(self) -> tuple[float, float, float]:
+        return self.SIGMA
+
+    def L(self, alpha_deg):
+        """``L(alpha)`` in [0, 1] (same backend as ``alpha_deg``)."""
+        xp, a = _prep(alpha_deg)
+        l0, l1 = self.theta[0], self.theta[1]
+        return _clamp(mcewen_L(a) + l0 + l1 * (a - self.alpha_ref_deg) / 60.0, xp, 0.0, 1.0)
+
+    def __call__(self, mu0, mu, alpha_deg):
+        """``R(mu0, mu, alpha)`` (broadcast shape; the backend of the inputs)."""
+        xp, m0, m, a = _prep(mu0, mu, alpha_deg)
+        f = xp.exp(self.theta[2] * (a - self.alpha_ref_deg) / 60.0)
+        return f * lunar_lambert(m0, m, a, L=self.L(a))
+
+    def parameters(self) -> dict:
+        """The parameters by name (floats) with ``alpha_ref_deg`` and ``L`` at the reference."""
+        vals = [float(v) for v in self.theta]
+        out = dict(zip(self.NAMES, vals))
+        out["alpha_ref_deg"] = self.alpha_ref_deg
+        out["L_at_alpha_ref"] = float(self.L(np.float64(self.alpha_ref_deg)))
+        return out
 
 
 def photometric_angles(normal, sun, view):

@@ -39,7 +39,7 @@ import torch
 
 from .. import photometry
 
-__all__ = ["PatchGeometry", "patch_geometry", "one_bounce_irradiance", "AmbientRaster"]
+__all__ = ["PatchGeometry", "patch_geometry", "scattered_irradiance", "one_bounce_irradiance", "AmbientRaster"]
 
 _VIS_TOL = math.radians(0.5)
 
@@ -107,13 +107,25 @@ def patch_geometry(points: torch.Tensor, normals: torch.Tensor, area: torch.Tens
 
 
 @torch.no_grad()
-def one_bounce_irradiance(geom: PatchGeometry, albedo: torch.Tensor, normals: torch.Tensor, sun: torch.Tensor,
-                          visibility: torch.Tensor, model: str = "lunar-lambert", vector: bool = False,
-                          **params) -> torch.Tensor:
-    """Scattered irradiance on every patch for one sun (solar-irradiance units).
+def scattered_irradiance(geom: PatchGeometry, albedo: torch.Tensor, normals: torch.Tensor, sun: torch.Tensor,
+                         direct: torch.Tensor, model="lunar-lambert", *, bounces: int = 1, diffuse: float = 1.0,
+                         vector: bool = False, **params) -> torch.Tensor:
+    """Light scattered by the terrain onto every patch for one sun, over ``bounces`` bounces.
 
     ``albedo`` ``(M,)`` physical (normal) albedo, ``sun`` ``(3,)`` unit vector toward the Sun,
-    ``visibility`` ``(M,)`` the solar-disc fraction at each patch.
+    ``direct`` ``(M,)`` the patch's direct illumination factor: the mean of ``max(mu0, 0) V`` over
+    the patch (a patch is often only partly sunlit: at a 1 deg Sun only the top of a crater's
+    wall is). ``model`` is a reflectance name (with ``params``) or a callable ``R(mu0, mu, alpha)``.
+
+    Bounce 1 is the sunlit terrain: patch ``j`` sends toward ``i`` the radiance factor
+    ``A_j R(m_j, cos t_j, alpha_ji)`` with ``m_j`` = ``direct_j`` standing for the incidence
+    cosine, and ``E1_i = sum_j F_ij A_j R(...)``. Bounce ``k > 1`` re-emits what bounce ``k - 1``
+    brought: patch ``j`` glows diffusely (no phase dependence) with the radiance factor
+    ``A_j diffuse E(k-1)_j`` (``diffuse`` = ``R(1, 1, 0)`` of the model, the response to diffuse
+    light), ``Ek_i = sum_j F_ij A_j diffuse E(k-1)_j``. The result is the sum over bounces. Each
+    bounce costs one ``(M, M)`` product; with lunar albedos (~0.1) each adds about a tenth of the
+    previous one, but inside a crater the walls see each other and the second bounce lights the
+    parts of the floor the lit wall does not see.
 
     Returns ``E`` ``(M,)``, or with ``vector`` the irradiance vectors ``G`` ``(M, 3)``:
     ``G_i = sum_j F_ij / cos t_i * L_j * w_ij`` with ``w_ij`` the unit vector from ``i`` toward
@@ -121,23 +133,37 @@ def one_bounce_irradiance(geom: PatchGeometry, albedo: torch.Tensor, normals: to
     (exact for the patch's own normal; to first order for a tilted one). That lets the
     renderer differentiate the scattered light with respect to the local normal.
     """
-    mu0 = (normals * sun).sum(-1)
-    src = albedo * torch.clamp(mu0, min=0.0) * visibility
-    lit = torch.nonzero(src > 0).flatten()
-    if lit.numel() == 0:
-        return torch.zeros_like(normals) if vector else torch.zeros_like(albedo)
-    cos_a = (geom.unit[:, lit, :] * sun).sum(-1)  # (M, L): sun vs direction source -> receiver
-    alpha = torch.rad2deg(torch.arccos(torch.clamp(cos_a, -1.0, 1.0)))
-    cos_src = geom.cos_src[:, lit]
-    r = photometry.reflectance(model, mu0[lit].expand_as(cos_src), cos_src, alpha, **params)
-    w = (albedo * visibility)[lit]
-    contrib = geom.form[:, lit] * r * w[None, :]  # (M, L)
+    m = albedo.shape[0]
+    contrib = torch.zeros(m, m, dtype=albedo.dtype, device=albedo.device)  # (receiver, source)
+    lit = torch.nonzero(albedo * direct > 0).flatten()
+    if lit.numel():
+        cos_a = (geom.unit[:, lit, :] * sun).sum(-1)  # (M, L): sun vs direction source -> receiver
+        alpha = torch.rad2deg(torch.arccos(torch.clamp(cos_a, -1.0, 1.0)))
+        cos_src = geom.cos_src[:, lit]
+        m0 = direct[lit].expand_as(cos_src)
+        r = model(m0, cos_src, alpha) if callable(model) else photometry.reflectance(model, m0, cos_src, alpha,
+                                                                                     **params)
+        contrib[:, lit] = geom.form[:, lit] * r * albedo[lit][None, :]
+    step = contrib
+    for _ in range(int(bounces) - 1):
+        glow = albedo * float(diffuse) * step.sum(-1)  # what each patch re-emits
+        step = geom.form * glow[None, :]
+        contrib = contrib + step
     if not vector:
         return contrib.sum(-1)
-    to_src = -geom.unit[:, lit, :]
+    to_src = -geom.unit
     cos_rcv = (to_src * normals[:, None, :]).sum(-1)
     k = torch.where(cos_rcv > 0, contrib / cos_rcv.clamp_min(1e-12), torch.zeros_like(contrib))
     return (k[..., None] * to_src).sum(1)
+
+
+def one_bounce_irradiance(geom: PatchGeometry, albedo: torch.Tensor, normals: torch.Tensor, sun: torch.Tensor,
+                          visibility: torch.Tensor, model="lunar-lambert", vector: bool = False,
+                          **params) -> torch.Tensor:
+    """:func:`scattered_irradiance` of one bounce with each patch's direct illumination taken at
+    its centre: ``max(n . s, 0) V`` for ``visibility`` ``V`` ``(M,)``."""
+    direct = torch.clamp((normals * sun).sum(-1), min=0.0) * visibility
+    return scattered_irradiance(geom, albedo, normals, sun, direct, model, bounces=1, vector=vector, **params)
 
 
 class AmbientRaster:

@@ -7,7 +7,9 @@ while it trains:
   :func:`tiepoint_height_anchors`; :mod:`lunar_satnerf.surface.anchors`);
 * each image's saturation level (:func:`saturation_levels`) and inverse-noise weight
   (:func:`noise_weights`, Immerkaer's 1996 noise estimator);
-* a starting albedo (:func:`estimate_albedo`).
+* a starting albedo (:func:`estimate_albedo`);
+* the training views' median phase angle (:func:`median_phase`), the reference of the learned
+  photometric function.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from ..models.base import SceneInfo
 from .anchors import dataset_altimetry_shots, lola_anchors, tiepoint_anchors
 
 __all__ = ["lola_height_anchors", "tiepoint_height_anchors", "saturation_levels", "noise_weights",
-           "estimate_albedo", "SATURATION_BITS", "SATURATED_SHARE", "IMMERKAER_MASK"]
+           "estimate_albedo", "median_phase", "SATURATION_BITS", "SATURATED_SHARE", "IMMERKAER_MASK"]
 
 #: bit depths whose full-scale count 2^k - 1 marks a saturated DN
 SATURATION_BITS = range(8, 17)
@@ -136,3 +138,18 @@ def estimate_albedo(dataset, scene: SceneInfo, reflectance: str) -> float:
         if med > 0:
             vals.append(med / r)
     return float(np.median(vals)) if vals else ALBEDO_FALLBACK
+
+
+def median_phase(dataset, scene: SceneInfo) -> float:
+    """Median over training images of the phase angle (degrees) at the image centre's ground:
+    the angle between the image's sun and the direction from the ground toward its camera."""
+    norm = scene.normalization
+    vals = []
+    for i in scene.train_images:
+        cam = dataset.load_camera(i)
+        _, d = cam.rays(np.array([[0.5 * cam.width, 0.5 * cam.height]]))
+        view = -norm.frame.dirs_to_local(d)[0]
+        sun = scene.sun[i].double().numpy()
+        cos_a = float(np.dot(view, sun) / (np.linalg.norm(view) * np.linalg.norm(sun)))
+        vals.append(float(np.degrees(np.arccos(np.clip(cos_a, -1.0, 1.0)))))
+    return float(np.median(vals)) if vals else 30.0

@@ -34,13 +34,18 @@ def surface_normal(hx: torch.Tensor, hy: torch.Tensor) -> torch.Tensor:
 
 
 def direct_reflectance(normal: torch.Tensor, sun: torch.Tensor, view: torch.Tensor,
-                       model: str = "lunar-lambert", **params) -> torch.Tensor:
+                       model="lunar-lambert", **params) -> torch.Tensor:
     """``R(mu0, mu, alpha)`` ``(...)`` for unit ``normal``, ``sun`` and ``view`` ``(..., 3)``.
 
     ``sun`` points toward the Sun, ``view`` toward the camera (minus the ray direction).
-    ``R = 0`` where the Sun is below the local tangent plane (attached shadow).
+    ``R = 0`` where the Sun is below the local tangent plane (attached shadow). ``model`` is a
+    name of :data:`lunar_satnerf.photometry.REFLECTANCE_MODELS` (with its ``params``) or a
+    callable ``R(mu0, mu, alpha_deg)`` (a learned
+    :class:`~lunar_satnerf.photometry.LunarLambertFamily`).
     """
     mu0, mu, alpha = photometry.photometric_angles(normal, sun, view)
+    if callable(model):
+        return model(mu0, mu, alpha)
     return photometry.reflectance(model, mu0, mu, alpha, **params)
 
 

@@ -67,14 +67,15 @@ from ..config import option_field as _f
 from ..errors import ConfigError
 from ..photometry import REFLECTANCE_MODELS
 from ..render import Composite, composite
-from ..surface.ambient import AmbientRaster, one_bounce_irradiance, patch_geometry
+from ..surface.ambient import AmbientRaster, patch_geometry, scattered_irradiance
 from ..surface.density import band_sections, first_crossing, section_optical_depth
+from ..surface.footprint import view_footprint
 from ..surface.heightfield import FeatureField, HeightField, coarse_to_fine_weights, pyramid_resolutions
 from ..surface.shading import direct_reflectance, surface_normal
 from ..surface.visibility import SUN_ANGULAR_RADIUS_DEG, find_horizon, horizon_distances, sun_visibility
 from ..anchors import ANCHOR_NAMES, check_anchor_names
-from ..surface.preparation import (estimate_albedo, lola_height_anchors, noise_weights, saturation_levels,
-                                   tiepoint_height_anchors)
+from ..surface.preparation import (estimate_albedo, lola_height_anchors, median_phase, noise_weights,
+                                   saturation_levels, tiepoint_height_anchors)
 from .base import FieldModel, LossContext, SceneInfo
 
 __all__ = ["SurfaceOptions", "SurfaceField", "build_surface", "ANCHOR_NAMES"]
@@ -87,9 +88,16 @@ class SurfaceOptions:
 
     anchors: tuple = _f(ANCHOR_NAMES, "absolute anchors: LOLA shots and / or triangulated tie points (their "
                                       "datum and tilt, or every point: tiepoint_mode); () for none", ANCHOR_NAMES)
-    reflectance_model: str = _f("auto", "reflectance R: the dataset's declared model (auto; lunar-lambert when "
-                                        "none is declared) or one of the photometry models",
-                                ("auto",) + tuple(REFLECTANCE_MODELS))
+    reflectance_model: str = _f("auto", "reflectance R: learned per scene (auto: lunar-Lambert with a fitted L(phase) "
+                                        "and phase factor, literature priors), the dataset's declared model "
+                                        "(declared; lunar-lambert when none is), or one of the photometry models",
+                                ("auto", "declared") + tuple(REFLECTANCE_MODELS))
+    photometry_prior_weight: float = _f(1e-6, "weight of the learned photometric parameters' prior (squared "
+                                              "standardised deviations from the literature's values)", ge=0)
+    height_lr_scale: float = _f(1.0, "learning rate of the height field's levels relative to the model's rate", gt=0)
+    footprint_margin: float = _f(0.5, "how far the height field may reach beyond the scene's bounds to cover the "
+                                      "ground the training views see, as a share of the bounds' extent (0: the "
+                                      "bounds only)", ge=0)
     height_cell_gsd: float = _f(1.0, "cell size of the finest height-field level, in ground sample distances", gt=0)
     height_cells_max: int = _f(1024, "cap on the cells per side of the finest height-field level", ge=1)
     albedo_cell_gsd: float = _f(1.0, "cell size of the finest albedo-grid level, in ground sample distances", gt=0)
@@ -109,6 +117,10 @@ class SurfaceOptions:
                                    "auto (bounce where the dataset declares secondary_illumination or no effects)",
                            ("auto", "bounce", "off"))
     ambient_cells: int = _f(32, "cells per side of the raster the one-bounce sum runs on", ge=1)
+    ambient_subsamples: int = _f(4, "points per side of the lattice over which each scattered-light patch's height, "
+                                    "normal and sunlit share are averaged", ge=1)
+    ambient_bounces: int = _f(1, "bounces of scattered light summed (each one more (patches x patches) product)",
+                              ge=1)
     ambient_every: int = _f(50, "training steps between refreshes of the scattered-light rasters", ge=1)
     exposure: str = _f("auto", "per-image gain and offset: auto (on for real data, whose effects are not declared)",
                        ("auto", "on", "off"))
@@ -119,8 +131,14 @@ class SurfaceOptions:
     tiepoint_systematic_gsd: float = _f(0.5, "systematic error floor of the tie points' datum and tilt, in GSD "
                                              "(features matched under different suns shift together)", ge=0)
     curvature_weight: float = _f(0.1, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)", ge=0)
+    slope_weight: float = _f(0.0, "weight of the membrane (slope) prior: ground no image informs continues level "
+                                  "rather than along its boundary's tilt", ge=0)
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)", ge=0)
+    albedo_headroom: float = _f(4.0, "upper bound of the albedo as a multiple of the initial albedo (at least 1)",
+                                gt=1)
     albedo_init: float = _f(0.0, "initial albedo in normalised intensity units (0: estimated from the images)", ge=0)
+    uncertainty_cell_gsd: float = _f(2.0, "cell size of the height level the uncertainty layer is computed on, in "
+                                          "GSD (the finest level at least this coarse)", gt=0)
     noise_weight_max: float = _f(3.0, "cap on the inverse-noise-variance weight of an image relative to the "
                                         "noisiest one (1: all images weigh the same)", ge=0)
 
@@ -149,7 +167,7 @@ class SurfaceField(FieldModel):
     has_height_field = True
 
     def __init__(self, config, scene: SceneInfo, *, gsd_m: float, anchors=(), albedo_init: float = 0.3,
-                 anchor_info: dict | None = None):
+                 anchor_info: dict | None = None, footprint=None, phase_ref_deg: float = 30.0):
         super().__init__(config, scene)
         opts = config.options
         if not isinstance(opts, SurfaceOptions):
@@ -158,10 +176,22 @@ class SurfaceField(FieldModel):
         norm = scene.normalization
         self.metres = float(norm.scale)  # metres per normalised unit
         lo, hi = norm.box
-        self.bounds = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
         c = norm.centre
-        self._observed = ((norm.east_pad[0] - c[0]) / self.metres, (norm.east_pad[1] - c[0]) / self.metres,
-                          (norm.north_pad[0] - c[1]) / self.metres, (norm.north_pad[1] - c[1]) / self.metres)
+        to_norm = lambda b: ((b[0] - c[0]) / self.metres, (b[1] - c[0]) / self.metres,  # noqa: E731
+                             (b[2] - c[1]) / self.metres, (b[3] - c[1]) / self.metres)
+        box = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+        if footprint is not None:  # the ground the views reach, and at least the encodings' box
+            fb = to_norm(footprint.box)
+            box = (min(box[0], fb[0]), max(box[1], fb[1]), min(box[2], fb[2]), max(box[3], fb[3]))
+            reach, reach_box = torch.as_tensor(footprint.counts, dtype=torch.uint8), fb
+        else:  # no cameras known (a saved field being rebuilt): the bounds plus 2 %, as the rays
+            reach, reach_box = torch.ones(2, 2, dtype=torch.uint8), to_norm((*norm.east_pad, *norm.north_pad))
+        self.bounds = box
+        # the height field's rectangle and the views reaching each node of a raster (holes where
+        # none does): buffers, so that a saved field keeps them
+        self.register_buffer("extent", torch.tensor(box, dtype=torch.float64))
+        self.register_buffer("reach", reach)
+        self.register_buffer("reach_box", torch.tensor(reach_box, dtype=torch.float64))
         self.register_buffer("gsd", torch.tensor(float(gsd_m), dtype=torch.float64))
         gsd_u = float(gsd_m) / self.metres
         extent = max(self.bounds[1] - self.bounds[0], self.bounds[3] - self.bounds[2])
@@ -169,10 +199,15 @@ class SurfaceField(FieldModel):
         ares = pyramid_resolutions(extent / (opts.albedo_cell_gsd * gsd_u), opts.coarsest_cells, opts.height_cells_max)
         z0 = 0.5 * (float(lo[2]) + float(hi[2]))
         self.height = HeightField(self.bounds, hres, h0=z0)
+        # the datum is set once (the LOLA median); the coarsest level carries any offset: a free
+        # h0 would move the whole DEM by the optimiser's step times the scene's size
+        self.height.h0.requires_grad_(False)
         self.albedo_net = FeatureField(self.bounds, ares, features=opts.albedo_features, hidden=opts.albedo_hidden,
                                        seed=config.seed)
-        self.albedo_max = 4.0
-        a0 = min(max(float(albedo_init) / self.albedo_max, 1e-3), 1 - 1e-3)
+        # the albedo's upper bound: a multiple of the starting albedo (a buffer, so a saved field
+        # keeps it); the normalised albedo of a grazing-sun scene is several times 1
+        self.register_buffer("albedo_max", torch.tensor(opts.albedo_headroom * max(float(albedo_init), 1.0)))
+        a0 = min(max(float(albedo_init) / float(self.albedo_max), 1e-3), 1 - 1e-3)
         with torch.no_grad():
             self.albedo_net.mlp[-1].bias.fill_(math.log(a0 / (1 - a0)))
         # learned extra sharpness on top of the schedule: s = s_sched * (1 + softplus(beta))
@@ -188,10 +223,10 @@ class SurfaceField(FieldModel):
         train = list(scene.train_images) or list(range(n))
         elev = torch.asin(scene.sun[train, 2].double().clamp(-1, 1))
         self._min_sun_elevation = max(float(elev.min()), 0.0)
-        refl = opts.reflectance_model
-        if refl == "auto":
-            refl = scene.reflectance if scene.reflectance in REFLECTANCE_MODELS else "lunar-lambert"
-        self.reflectance = refl
+        self.reflectance = resolve_reflectance(opts.reflectance_model, scene)
+        # the learned photometric function's parameters (l0, l1, f1) and its reference phase
+        self.photometry_theta = nn.Parameter(torch.zeros(3), requires_grad=self.reflectance == "auto")
+        self.register_buffer("phase_ref", torch.tensor(float(phase_ref_deg), dtype=torch.float64))
         self.anchors = list(anchors)
         self.anchor_info = dict(anchor_info or {})
         self.register_buffer("progress", torch.zeros((), dtype=torch.float64))
@@ -258,14 +293,25 @@ class SurfaceField(FieldModel):
     def height_at(self, xy: torch.Tensor) -> torch.Tensor:
         """Heights ``(P,)`` (normalised local-ENU ``z``) at lateral points ``xy (P, 2)``.
 
-        NaN outside the lateral region training rays can reach (the scene's bounds plus the 2 %
-        the rays are clipped to): no image constrains the height there, and a map grid that is
-        rotated against the local frame (polar stereographic) has corners out there.
+        NaN where no training view reaches the ground (:meth:`reached`): no image constrains the
+        height there. Everywhere else the height is defined, from the images where they say
+        something and from the anchors and the smoothness prior where they do not (the
+        uncertainty layer tells the two apart).
         """
         h = self.height(xy).h
-        x0, x1, y0, y1 = self._observed
-        out = (xy[..., 0] < x0) | (xy[..., 0] > x1) | (xy[..., 1] < y0) | (xy[..., 1] > y1)
-        return torch.where(out, torch.full_like(h, math.nan), h)
+        return torch.where(self.reached(xy), h, torch.full_like(h, math.nan))
+
+    def reached(self, xy: torch.Tensor) -> torch.Tensor:
+        """Whether some training view reaches the lateral points ``xy (P, 2)`` (bool ``(P,)``):
+        the nearest node of the :attr:`reach` raster counts a view (outside it: no)."""
+        x0, x1, y0, y1 = (float(v) for v in self.reach_box)
+        rows, cols = self.reach.shape
+        u = (xy[..., 0].double() - x0) / (x1 - x0) * (cols - 1)
+        v = (xy[..., 1].double() - y0) / (y1 - y0) * (rows - 1)
+        inside = (u >= -0.5) & (u <= cols - 0.5) & (v >= -0.5) & (v <= rows - 0.5)
+        i = torch.clamp(torch.round(torch.nan_to_num(v)), 0, rows - 1).long()
+        j = torch.clamp(torch.round(torch.nan_to_num(u)), 0, cols - 1).long()
+        return inside & (self.reach[i, j] > 0)
 
     def albedo_at(self, xy: torch.Tensor) -> torch.Tensor:
         """Albedo ``(P,)`` (normalised intensity units) at lateral points ``xy (P, 2)``."""
@@ -320,7 +366,7 @@ class SurfaceField(FieldModel):
         """
         albedo = self._albedo(aev, xy)
         normal = surface_normal(hs.hx, hs.hy)
-        refl = direct_reflectance(normal, sun, view, self.reflectance)
+        refl = direct_reflectance(normal, sun, view, self.photometric_function())
         light = refl * vis
         if amb is not None:
             light = light + torch.clamp((normal * amb).sum(-1), min=0.0)
@@ -389,38 +435,45 @@ class SurfaceField(FieldModel):
     # ---- scattered light ------------------------------------------------------------------
     @torch.no_grad()
     def ambient_rasters(self, suns: torch.Tensor, hev=None, aev=None, raster=None) -> torch.Tensor:
-        """One-bounce irradiance vectors ``R(1, 1, 0) G`` ``(J, c + 1, c + 1, 3)`` for suns ``(J, 3)``.
+        """Scattered-light irradiance vectors ``R(1, 1, 0) G`` ``(J, c + 1, c + 1, 3)`` for suns ``(J, 3)``.
 
-        The patches are the nodes of a ``c x c`` raster (``ambient_cells``) over the height
-        field's rectangle, with the current heights, normals, albedo and sun visibility
-        (:mod:`lunar_satnerf.surface.ambient`).
+        The patches are the cells of a ``c x c`` raster (``ambient_cells``) about its nodes over
+        the height field's rectangle; each patch's height, normal and direct illumination
+        (``max(mu0, 0) V``) are means over a ``k x k`` lattice of the current height field
+        (``ambient_subsamples``), so that a patch whose top alone is sunlit sends light in
+        proportion; ``ambient_bounces`` bounces are summed
+        (:func:`lunar_satnerf.surface.ambient.scattered_irradiance`).
         """
-        from .. import photometry
-
         hev = self.height.evaluator() if hev is None else hev
         aev = self.albedo_net.evaluator() if aev is None else aev
         raster = hev.raster() if raster is None else raster
-        c = self.opts.ambient_cells
+        c, k = self.opts.ambient_cells, self.opts.ambient_subsamples
         x0, x1, y0, y1 = self.bounds
-        xs = torch.linspace(x0, x1, c + 1)
-        ys = torch.linspace(y0, y1, c + 1)
-        yy, xx = torch.meshgrid(ys, xs, indexing="ij")
-        xy = torch.stack([xx, yy], -1).reshape(-1, 2)
-        hs = hev(xy, order=1)
-        normal = surface_normal(hs.hx, hs.hy)
-        pts = torch.cat([xy, hs.h[:, None]], -1)
         dx, dy = (x1 - x0) / c, (y1 - y0) / c
+        yy, xx = torch.meshgrid(torch.linspace(y0, y1, c + 1), torch.linspace(x0, x1, c + 1), indexing="ij")
+        xy = torch.stack([xx, yy], -1).reshape(-1, 2)
+        off = (torch.arange(k, dtype=xy.dtype) + 0.5) / k - 0.5
+        oy, ox = torch.meshgrid(off * dy, off * dx, indexing="ij")
+        sub = xy[:, None, :] + torch.stack([ox, oy], -1).reshape(1, -1, 2)  # (M, k^2, 2)
+        hs = hev(sub.reshape(-1, 2), order=1)
+        sub_n = surface_normal(hs.hx, hs.hy).view(xy.shape[0], -1, 3)
+        normal = torch.nn.functional.normalize(sub_n.mean(1), dim=-1)
+        pts = torch.cat([xy, hs.h.view(xy.shape[0], -1).mean(1, keepdim=True)], -1)
         area = dx * dy / normal[:, 2].clamp_min(0.05)
         geom = patch_geometry(pts, normal, area, raster, azimuths=16, step=min(dx, dy),
                               steps=int(math.ceil(math.hypot(c, c))) + 1)
         albedo = self._albedo(aev, xy) * float(self.scene.intensity_scale)  # physical albedo
         one = torch.ones(())
-        r110 = float(photometry.reflectance(self.reflectance, one, one, torch.zeros(())))
+        func = self.photometric_function(detached=True)
+        r110 = float(func(one, one, torch.zeros(()))) if self.reflectance != "auto" else 1.0
         out = []
         for sun in suns:
             sun = sun.to(xy.dtype)
-            vis = self._visibility(hev, raster, xy, sun.expand(xy.shape[0], 3), False)
-            out.append(r110 * one_bounce_irradiance(geom, albedo, normal, sun, vis, self.reflectance, vector=True))
+            vis = self._visibility(hev, raster, sub.reshape(-1, 2), sun.expand(sub.shape[0] * sub.shape[1], 3), False)
+            mu0 = torch.clamp((sub_n.reshape(-1, 3) * sun).sum(-1), min=0.0)
+            direct = (mu0 * vis).view(xy.shape[0], -1).mean(1)
+            out.append(r110 * scattered_irradiance(geom, albedo, normal, sun, direct, func, vector=True,
+                                                   bounces=self.opts.ambient_bounces, diffuse=r110))
         return torch.stack(out).view(len(suns), c + 1, c + 1, 3)
 
     def _ambient_for(self, image, sun, xy, hev=None, aev=None, raster=None):
@@ -486,24 +539,66 @@ class SurfaceField(FieldModel):
             w = weights.get(a.kind, 0.0)
             if w > 0 and len(a):
                 out[f"anchor_{a.kind}"] = w * a.loss(hev)
-        if self.opts.curvature_weight > 0:
+        if self.reflectance == "auto" and self.opts.photometry_prior_weight > 0:
+            fam = self.photometric_function()
+            z = (self.photometry_theta - torch.tensor(fam.prior_mean)) / torch.tensor(fam.prior_sigma)
+            out["photometry_prior"] = self.opts.photometry_prior_weight * (z * z).sum()
+        if self.opts.curvature_weight > 0 or self.opts.slope_weight > 0:
             g = ctx.generator
             xy = torch.rand(1024, 2, generator=g, device=self.height.h0.device)
             x0, x1, y0, y1 = self.bounds
             xy = torch.stack([x0 + (x1 - x0) * xy[:, 0], y0 + (y1 - y0) * xy[:, 1]], -1)
-            # second derivatives times the GSD: the change of slope across one ground sample
-            out["curvature"] = self.opts.curvature_weight * hev.curvature_penalty(xy) * self._gsd_u ** 2
+            hs = hev(xy, order=2)
+            if self.opts.curvature_weight > 0:
+                # second derivatives times the GSD: the change of slope across one ground sample
+                bend = (hs.hxx ** 2 + 2 * hs.hxy ** 2 + hs.hyy ** 2).mean()
+                out["curvature"] = self.opts.curvature_weight * bend * self._gsd_u ** 2
+            if self.opts.slope_weight > 0:
+                out["slope"] = self.opts.slope_weight * (hs.hx ** 2 + hs.hy ** 2).mean()
         return out
 
     def param_groups(self, lr: float, grid_lr_scale: float) -> list[dict]:
-        """One group: the spline units already precondition the height and albedo levels."""
-        params = [p for p in self.parameters() if p.requires_grad]
-        return [{"params": params, "lr": lr, "lr_scale": 1.0}]
+        """Two groups: the height field's levels at ``height_lr_scale`` times the rate, the rest
+        at the rate (the spline units already precondition the levels among themselves)."""
+        height = [p for p in self.height.pyramid.parameters() if p.requires_grad]
+        ids = {id(p) for p in height}
+        rest = [p for p in self.parameters() if p.requires_grad and id(p) not in ids]
+        return [{"params": height, "lr": lr * self.opts.height_lr_scale, "lr_scale": self.opts.height_lr_scale},
+                {"params": rest, "lr": lr, "lr_scale": 1.0}]
+
+    @property
+    def lateral_bounds(self):
+        """The height field's rectangle in local metres: the training rays of all the ground the
+        views reach (:mod:`lunar_satnerf.surface.footprint`) train it."""
+        c = self.scene.normalization.centre
+        x0, x1, y0, y1 = self.bounds
+        return (x0 * self.metres + c[0], x1 * self.metres + c[0], y0 * self.metres + c[1], y1 * self.metres + c[1])
+
+    def photometric_function(self, detached: bool = False):
+        """The reflectance ``R(mu0, mu, alpha_deg)`` the model renders with: the learned
+        :class:`~lunar_satnerf.photometry.LunarLambertFamily` (``reflectance_model="auto"``) or
+        the named model (with its default parameters)."""
+        from .. import photometry
+
+        if self.reflectance == "auto":
+            theta = self.photometry_theta.detach() if detached else self.photometry_theta
+            return photometry.LunarLambertFamily(theta, float(self.phase_ref))
+        name = self.reflectance
+        return lambda mu0, mu, alpha: photometry.reflectance(name, mu0, mu, alpha)
 
     @property
     def photometry_report(self) -> dict:
-        """The reflectance model in use (the dataset's declared one, or lunar-Lambert)."""
-        return {"model": self.reflectance, "parameters": {}}
+        """The reflectance model in use and its parameters: for the learned function (the
+        default), lunar-Lambert with its fitted ``L`` offset and slope, phase slope and reference
+        phase; for a named model its fixed parameters (Hapke's defaults)."""
+        from .. import photometry
+
+        if self.reflectance == "auto":
+            fam = self.photometric_function(detached=True)
+            return {"model": "lunar-lambert", "learned": True, "parameters": fam.parameters(),
+                    "prior_mean": dict(zip(fam.NAMES, fam.prior_mean))}
+        params = dict(photometry.HAPKE_DEFAULTS) if self.reflectance == "hapke" else {}
+        return {"model": self.reflectance, "learned": False, "parameters": params}
 
     # ---- anchors and products -------------------------------------------------------------
     @property
@@ -519,63 +614,81 @@ class SurfaceField(FieldModel):
             entry["residual_now"] = a.residual_stats(hev, self.metres)
         return rep
 
-    @torch.no_grad()
-    def height_uncertainty(self, rays, target: torch.Tensor, *, batch: int = 4096, probes: int = 2,
-                           generator: torch.Generator | None = None) -> np.ndarray:
-        """Standard deviation (m) of ``h`` at the finest level's knots, ``(R + 1, R + 1)``.
+    def uncertainty_level(self) -> int:
+        """The height level the uncertainty is computed on: the finest whose cells are at least
+        ``uncertainty_cell_gsd`` GSD (the coarsest when none is)."""
+        cells = [(self.bounds[1] - self.bounds[0]) / r for r in self.height.resolutions]
+        ok = [k for k, c in enumerate(cells) if c >= self.opts.uncertainty_cell_gsd * self._gsd_u * (1 - 1e-9)]
+        return ok[-1] if ok else 0
 
-        A diagonal Laplace approximation. The information of each finest control point ``c_k``
-        is ``sum_r (dI_r / dc_k)^2 / sigma_I^2`` over the rays ``r`` (``sigma_I^2``: the mean
-        squared photometric residual) plus ``sum_a (dr_a / dc_k)^2`` over the anchors'
-        standardised residuals. It is estimated without per-ray gradients by random-sign probes:
-        for independent signs ``v_r = +-1``, ``E[(sum_r v_r J_rk)^2] = sum_r J_rk^2``.
-        ``sigma_k = 1 / sqrt(information)``, capped at the slab thickness; the heights' values
-        are the knot averages of the ``sigma_k``. Ground that no lit pixel and no anchor informs
-        shows the cap, which is the honest answer there.
+    @torch.no_grad()
+    def height_uncertainty(self, rays, target: torch.Tensor, *, n_rays: int | None = None, batch: int = 4096,
+                           probes: int = 4, samples: int = 64, generator: torch.Generator | None = None) -> np.ndarray:
+        """Standard deviation (m) of ``h`` at the knots of :meth:`uncertainty_level`, ``(r + 1, r + 1)``.
+
+        The Laplace approximation of the training objective as a sparse Gaussian field
+        (:mod:`lunar_satnerf.surface.laplace`): the data term's diagonal from ``probes``
+        random-sign probes over ``rays``, exact curvature / slope priors and anchors, marginal
+        variances from ``samples`` perturbation draws. Capped at the altitude slab's thickness.
 
         Parameters
         ----------
         rays:
-            A :class:`~lunar_satnerf.render.RayBatch` of training rays.
+            A :class:`~lunar_satnerf.render.RayBatch` of training rays (a sample of them).
         target:
             ``(R,)`` their observed normalised intensities.
+        n_rays:
+            How many training rays the model trained on (the sample's information is scaled up
+            to them; default: the sample's size).
         """
+        from ..surface.laplace import GaussianHeights, bspline_design, curvature_operator, slope_operator
+
+        level = self.uncertainty_level()
+        param = self.height.pyramid.levels[level]
+        unit = float(self.height.level_weight[level] * self.height.unit[level])
+        cells = self.height.resolutions[level]
+        weight = self.image_weight
         was = self.training
         self.eval()
-        info = None
         try:
-            resid = []
+            sq = []
             for a in range(0, len(rays), batch):
-                out = self._render(rays.select(slice(a, a + batch))).channels["radiance"]
-                resid.append(out - target[a:a + batch])
-            r = torch.cat(resid)
-            sigma_i2 = max(float(torch.mean(r * r)), 1e-8)
-
-            def probe(value_fn, scale: float):
-                with torch.enable_grad():
-                    hev = self.height.evaluator()
-                    hev.coeffs.retain_grad()
-                    val = value_fn(hev)
-                    v = torch.randint(0, 2, val.shape, generator=generator).to(val.dtype) * 2 - 1
-                    (val * v).sum().backward()
-                return hev.coeffs.grad[0] ** 2 * scale
-
+                sel = rays.select(slice(a, a + batch))
+                r = self._render(sel).channels["radiance"] - target[a:a + batch]
+                sq.append(weight[sel.image] * r * r)
+            sigma_i2 = max(float(torch.cat(sq).mean()), 1e-12)
+            info = torch.zeros_like(param[0], dtype=torch.float64)
             for _ in range(probes):
                 for a in range(0, len(rays), batch):
                     sel = rays.select(slice(a, a + batch))
-                    g2 = probe(lambda hev: self._render(sel, hev=hev).channels["radiance"], 1.0 / (sigma_i2 * probes))
-                    info = g2 if info is None else info + g2
-            for anc in self.anchors:
-                if len(anc):
-                    for _ in range(probes):
-                        info = info + probe(anc.standardized_residuals, 1.0 / probes)
+                    with torch.enable_grad():
+                        val = self._render(sel).channels["radiance"] * torch.sqrt(weight[sel.image])
+                        v = torch.randint(0, 2, val.shape, generator=generator).to(val.dtype) * 2 - 1
+                        (g,) = torch.autograd.grad((val * v).sum(), param, allow_unused=True)
+                    if g is not None:
+                        info += (g[0].double() / unit) ** 2 / probes
         finally:
             self.train(was)
-            self.zero_grad(set_to_none=True)
-        sig = torch.clamp(1.0 / torch.sqrt(info.clamp_min(1e-30)), max=self.scene.slab_thickness)
-        k = (sig[:-2] + 4 * sig[1:-1] + sig[2:]) / 6
-        k = (k[:, :-2] + 4 * k[:, 1:-1] + k[:, 2:]) / 6
-        return (k * self.metres).double().numpy()
+        n_all = float(n_rays or len(rays))
+        data = info.numpy() * (n_all / max(len(rays), 1)) / sigma_i2
+        ny, nx = data.shape
+        x0, x1, y0, y1 = self.bounds
+        dx, dy = (x1 - x0) / cells, (y1 - y0) / cells
+        knots = (ny - 2) * (nx - 2)
+        terms = [(curvature_operator(ny, nx, dx, dy), n_all * self.opts.curvature_weight * self._gsd_u ** 2 /
+                  (sigma_i2 * knots)),
+                 (slope_operator(ny, nx, dx, dy), n_all * self.opts.slope_weight / (sigma_i2 * knots))]
+        weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight}
+        for anc in self.anchors:
+            if len(anc) and anc.mode == "points" and weights.get(anc.kind, 0.0) > 0:
+                hs = self.height.evaluator()(anc.xy, order=1)
+                sig = torch.sqrt(anc.sigma ** 2 + (hs.hx ** 2 + hs.hy ** 2) * anc.sigma_xy ** 2).double().numpy()
+                design = bspline_design(anc.xy.double().numpy(), self.bounds, cells).multiply(1.0 / sig[:, None])
+                terms.append((design.tocsr(), n_all * weights[anc.kind] / (sigma_i2 * len(anc))))
+        seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator)) if generator is not None else 0
+        post = GaussianHeights((ny, nx), data, terms)
+        sig = post.knot_std(samples, np.random.default_rng(seed))
+        return np.minimum(sig, self.scene.slab_thickness) * self.metres
 
     def uncertainty_layer(self, field_, grid):
         """The Laplace height uncertainty (:meth:`height_uncertainty`) sampled on ``grid``, metres
@@ -593,8 +706,19 @@ class SurfaceField(FieldModel):
         return super().train(mode)
 
     def _resize_on_load(self, state_dict, prefix, *args, **kwargs):
-        """Rebuild the pyramids to the saved shapes (a saved field's GSD is not in its SceneInfo)."""
+        """Rebuild the pyramids to the saved shapes and rectangle (a saved field's GSD and
+        footprint are not in its SceneInfo)."""
         self._ambient_cache.clear()
+        for name in ("extent", "reach", "reach_box"):  # fields saved before the footprint: the bounds
+            state_dict.setdefault(f"{prefix}{name}", getattr(self, name))
+        saved = tuple(float(v) for v in state_dict[f"{prefix}extent"])
+        if saved != self.bounds:
+            self.bounds = saved
+            self.extent = torch.tensor(saved, dtype=torch.float64)
+            self.height = HeightField(saved, self.height.resolutions, h0=float(self.height.h0.detach()))
+            self.albedo_net = FeatureField(saved, self.albedo_net.resolutions, features=self.opts.albedo_features,
+                                           hidden=self.opts.albedo_hidden, seed=self.config.seed)
+        self.reach = torch.zeros_like(state_dict[f"{prefix}reach"])
         for attr, key, extra in (("height", "height.pyramid.levels", 3), ("albedo_net", "albedo_net.levels", 1)):
             shapes = []
             i = 0
@@ -610,6 +734,9 @@ class SurfaceField(FieldModel):
                 else:
                     self.albedo_net = FeatureField(self.bounds, shapes, features=self.opts.albedo_features,
                                                    hidden=self.opts.albedo_hidden, seed=self.config.seed)
+        akey = f"{prefix}albedo_max"
+        if akey not in state_dict:  # saved before the bound was a buffer: the fixed bound of then
+            state_dict[akey] = torch.tensor(4.0)
         gkey = f"{prefix}gsd"
         if gkey in state_dict:
             self._gsd_u = float(state_dict[gkey]) / self.metres
@@ -617,6 +744,14 @@ class SurfaceField(FieldModel):
 
 # ---------------------------------------------------------------------------------------------
 # building
+
+
+def resolve_reflectance(name: str, scene: SceneInfo) -> str:
+    """The reflectance a model option names: ``"auto"`` (learned) as is, ``"declared"`` the
+    dataset's declared model (lunar-Lambert where none is), else the name."""
+    if name == "declared":
+        return scene.reflectance if scene.reflectance in REFLECTANCE_MODELS else "lunar-lambert"
+    return name
 
 
 def build_surface(config, scene: SceneInfo) -> SurfaceField:
@@ -646,11 +781,13 @@ def build_surface(config, scene: SceneInfo) -> SurfaceField:
         else:
             info[name] = {"used": True}
             built.append(anc)
-    refl = opts.reflectance_model
-    if refl == "auto":
-        refl = scene.reflectance if scene.reflectance in REFLECTANCE_MODELS else "lunar-lambert"
-    a0 = opts.albedo_init if opts.albedo_init > 0 else estimate_albedo(ds, scene, refl)
-    model = SurfaceField(config, scene, gsd_m=float(ds.gsd_m), anchors=built, albedo_init=a0, anchor_info=info)
+    refl = resolve_reflectance(opts.reflectance_model, scene)
+    a0 = opts.albedo_init if opts.albedo_init > 0 else estimate_albedo(ds, scene, "lunar-lambert" if refl == "auto"
+                                                                       else refl)
+    fp = view_footprint(ds, norm, list(scene.train_images) or list(range(scene.n_images)),
+                        margin=opts.footprint_margin)
+    model = SurfaceField(config, scene, gsd_m=float(ds.gsd_m), anchors=built, albedo_init=a0, anchor_info=info,
+                         footprint=fp, phase_ref_deg=median_phase(ds, scene))
     model.saturation.copy_(torch.as_tensor(saturation_levels(ds, scene), dtype=torch.float32))
     model.image_weight.copy_(torch.as_tensor(noise_weights(ds, scene, max(opts.noise_weight_max, 1.0)),
                                              dtype=torch.float32))

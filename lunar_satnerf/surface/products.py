@@ -20,10 +20,11 @@ from ..errors import SatNerfError
 __all__ = ["uncertainty_layer"]
 
 
-def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int = 2, seed: int = 0) -> np.ndarray:
+def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int = 4, samples: int = 64,
+                      seed: int = 0) -> np.ndarray:
     """Height standard deviation (m) of a trained ``surface`` field on ``grid``, ``(rows, cols)``.
 
-    NaN where the DEM is NaN (outside the region the training rays reach).
+    NaN where the DEM is NaN (where no training view reaches).
 
     Parameters
     ----------
@@ -32,11 +33,14 @@ def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int =
     grid:
         A :class:`dem.MapGrid` (default: the field's default grid).
     max_rays:
-        Training rays used for the photometric information (a seeded random subset).
+        Training rays used for the photometric information (a seeded random subset; their
+        information is scaled to all the training rays).
     probes:
         Random-sign probes averaged per ray batch.
+    samples:
+        Perturbation samples of the Gaussian posterior.
     seed:
-        Seed of the ray subset and the probes.
+        Seed of the ray subset, the probes and the samples.
     """
     from ..render import RayBatch
     from ..rays import dataset_rays
@@ -48,12 +52,15 @@ def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int =
     ds = field_.dataset
     norm = field_.normalization
     train = list(field_.scene.train_images)
-    per_image = max(1, int(max_rays) // max(len(train), 1))
     rays = dataset_rays(ds, norm, train, intensity_scale=field_.scene.intensity_scale,
-                        max_rays_per_image=per_image, seed=seed)
-    batch = RayBatch(rays.origins, rays.dirs, rays.near, rays.far, rays.sun[rays.image], rays.image)
+                        lateral=model.lateral_bounds or True)
+    n_all = len(rays)
     gen = torch.Generator().manual_seed(int(seed))
-    sig = model.height_uncertainty(batch, rays.target, probes=probes, generator=gen)
+    pick = torch.randperm(n_all, generator=gen)[:max(1, int(max_rays))]
+    batch = RayBatch(rays.origins[pick], rays.dirs[pick], rays.near[pick], rays.far[pick],
+                     rays.sun[rays.image[pick]], rays.image[pick])
+    sig = model.height_uncertainty(batch, rays.target[pick], n_rays=n_all, probes=probes, samples=samples,
+                                   generator=gen)
     raster = HeightRaster(torch.as_tensor(sig), model.bounds)
     grid = field_.default_grid() if grid is None else grid
     lon, lat = grid.lonlat()

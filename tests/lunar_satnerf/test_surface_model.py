@@ -247,20 +247,31 @@ def test_dem_is_the_height_field(trained):
     np.testing.assert_allclose(z.reshape(enu.shape[:2]) * norm.scale + norm.centre[2], enu[..., 2], atol=2e-3)
 
 
-def test_no_height_outside_the_observed_region(trained):
-    """A map grid larger than the scene (as a polar stereographic grid rotated against the local
-    frame is) gets NaN where no training ray reaches, heights elsewhere."""
+def test_heights_wherever_the_views_reach_and_holes_beyond(trained):
+    """Coverage: a map grid larger than the scene (as a polar stereographic grid rotated against
+    the local frame is) gets a height wherever training views see the ground, also beyond the
+    scene's bounds, and NaN only where no training view reaches."""
     from dem import MapGrid
+    from cameras import lonlat_to_xyz
+    from lunar_satnerf.surface.footprint import views_covering
 
-    norm = trained.normalization
-    big = MapGrid.for_site(norm.lon, norm.lat, (-80.0, 80.0, -80.0, 80.0), 4.0)
+    norm, ds = trained.normalization, trained.dataset
+    big = MapGrid.for_site(norm.lon, norm.lat, (-200.0, 200.0, -200.0, 200.0), 4.0)
     dem = trained.extract_dem(big)
     lon, lat = big.lonlat()
     enu = norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon))
+    train = ds.split_indices("train")
+    counts = [views_covering(ds, train, lonlat_to_xyz(lon, lat, np.full_like(lon, h), norm.body)).sum(0)
+              for h in norm.altitude]
+    seen = np.minimum(*counts) >= 2          # seen by two views wherever the ground lies in the slab
+    unseen = np.maximum(*counts) == 0        # no view at any height of the slab
     inside = (np.abs(enu[..., 0]) < 50.0) & (np.abs(enu[..., 1]) < 50.0)
-    outside = (np.abs(enu[..., 0]) > 52.5) | (np.abs(enu[..., 1]) > 52.5)
+    beyond = seen & ((np.abs(enu[..., 0]) > 52.5) | (np.abs(enu[..., 1]) > 52.5))
+    finite = np.isfinite(dem.heights)
     assert np.isfinite(dem.heights[inside]).all()
-    assert np.isnan(dem.heights[outside]).all()
+    assert beyond.sum() > 50 and finite[beyond].mean() > 0.98  # the views' margin beyond the bounds
+    assert finite[seen].mean() > 0.99
+    assert unseen.sum() > 50 and not finite[unseen].any()
 
 
 def test_shadow_free_and_relit_renders(trained, tmp_path):

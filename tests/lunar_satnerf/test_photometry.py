@@ -144,3 +144,46 @@ def test_phase_gradient_at_zero_phase_is_finite():
     a.backward()
     assert float(a.detach()) == 0.0
     assert torch.all(torch.isfinite(s.grad)) and torch.all(torch.isfinite(v.grad))
+
+
+# ---- the learned photometric function ---------------------------------------------------------
+
+
+def test_learned_family_holds_the_named_models():
+    """theta = 0 is McEwen's lunar-Lambert; an L offset clipped to 1 or 0 gives Lommel-Seeliger or
+    Lambert, at every phase; the phase factor is 1 at the reference phase."""
+    mu0, mu = np.array([0.9, 0.3, 0.6]), np.array([0.8, 0.95, 0.4])
+    alpha = np.array([20.0, 60.0, 95.0])
+    fam = ph.LunarLambertFamily(np.zeros(3), 40.0)
+    np.testing.assert_allclose(fam(mu0, mu, alpha), ph.lunar_lambert(mu0, mu, alpha), **TOL64)
+    ls = ph.LunarLambertFamily(np.array([2.0, 0.0, 0.0]), 40.0)
+    np.testing.assert_allclose(ls(mu0, mu, alpha), ph.lommel_seeliger(mu0, mu, alpha), **TOL64)
+    lam = ph.LunarLambertFamily(np.array([-2.0, 0.0, 0.0]), 40.0)
+    np.testing.assert_allclose(lam(mu0, mu, alpha), ph.lambert(mu0, mu, alpha), **TOL64)
+    tilt = ph.LunarLambertFamily(np.array([0.0, 0.0, -0.6]), 40.0)
+    np.testing.assert_allclose(tilt(0.7, 0.8, 40.0), ph.lunar_lambert(0.7, 0.8, 40.0), **TOL64)
+    np.testing.assert_allclose(tilt(0.7, 0.8, 100.0), np.exp(-0.6) * ph.lunar_lambert(0.7, 0.8, 100.0), **TOL64)
+
+
+def test_learned_family_gradients_reach_its_parameters():
+    theta = torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64, requires_grad=True)
+    fam = ph.LunarLambertFamily(theta, 35.0)
+    mu0 = torch.tensor([0.9, 0.4], dtype=torch.float64)
+    mu = torch.tensor([0.7, 0.99], dtype=torch.float64)
+    alpha = torch.tensor([10.0, 70.0], dtype=torch.float64)
+    fam(mu0, mu, alpha).sum().backward()
+    assert torch.isfinite(theta.grad).all() and (theta.grad.abs() > 0).all()
+    assert torch.autograd.gradcheck(lambda t: ph.LunarLambertFamily(t, 35.0)(mu0, mu, alpha), (theta.detach()
+                                                                                                .requires_grad_(),))
+
+
+def test_hapke_phase_prior_is_the_slope_of_the_ratio():
+    """The phase-slope prior is d ln(R_hapke / R_lunar-lambert) / d alpha (per 60 deg) at the
+    mirror geometry: checked against a wide finite difference of the two functions."""
+    def ratio(a):
+        m = math.cos(math.radians(a / 2))
+        return math.log(float(ph.hapke(m, m, a)) / float(ph.lunar_lambert(m, m, a)))
+
+    for a in (30.0, 60.0):
+        slope = (ratio(a + 1.0) - ratio(a - 1.0)) / 2.0 * 60.0
+        assert abs(ph.hapke_phase_slope(a) - slope) < 0.02

@@ -433,3 +433,41 @@ def tiny_norm():
     from lunar_satnerf.rays import SceneNormalization
 
     return SceneNormalization(lon=3.5, lat=26.0, east=(-50.0, 50.0), north=(-50.0, 50.0), altitude=(-20.0, 20.0))
+
+
+def test_second_and_third_bounce_between_facing_patches():
+    """Bounce k re-emits what bounce k - 1 brought, diffusely: between two facing patches with
+    form factor F, E = [E1 (1 + (A F)^2), A F E1] after three bounces (Lambert, R(1, 1, 0) = 1)."""
+    from lunar_satnerf.surface.ambient import scattered_irradiance
+
+    pts = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], dtype=F64)
+    normals = torch.tensor([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], dtype=F64)
+    a = torch.tensor([1e-3, 1e-3], dtype=F64)
+    geom = patch_geometry(pts, normals, a)
+    sun = torch.tensor([-1.0, 0.0, 0.0], dtype=F64)
+    albedo = torch.tensor([0.2, 0.2], dtype=F64)
+    direct = torch.tensor([0.0, 1.0], dtype=F64)  # only patch 1 is sunlit
+    f = 1e-3 / (math.pi + 1e-3)
+    e1 = 0.2 * f
+    for bounces, want in ((1, [e1, 0.0]), (2, [e1, 0.2 * f * e1]), (3, [e1 * (1 + (0.2 * f) ** 2), 0.2 * f * e1])):
+        got = scattered_irradiance(geom, albedo, normals, sun, direct, "lambert", bounces=bounces)
+        torch.testing.assert_close(got, torch.tensor(want, dtype=F64), rtol=1e-12, atol=1e-18)
+
+
+def test_laplace_marginals_match_the_dense_inverse():
+    """The sampled knot standard deviations of the sparse Gaussian field agree with the exact
+    ones of the dense precision (within Monte Carlo error), and ground no data informs is the
+    uncertain side."""
+    from lunar_satnerf.surface.laplace import GaussianHeights, curvature_operator, knot_stencils
+
+    ny, nx = 7, 9
+    data = np.zeros((ny, nx))
+    data[:, : nx // 2] = 50.0  # the left half is observed
+    curv = curvature_operator(ny, nx, 0.5, 0.5)
+    post = GaussianHeights((ny, nx), data, [(curv, 0.3)])
+    std = post.knot_std(4000, np.random.default_rng(0))
+    q = np.diag(data.ravel() + post.ridge) + 0.3 * (curv.T @ curv).toarray()
+    v = np.kron(knot_stencils(ny, 1.0)["value"].toarray(), knot_stencils(nx, 1.0)["value"].toarray())
+    exact = np.sqrt(np.diag(v @ np.linalg.inv(q) @ v.T)).reshape(ny - 2, nx - 2)
+    np.testing.assert_allclose(std, exact, rtol=0.08)
+    assert exact[:, -1].min() > 3 * exact[:, 0].max()

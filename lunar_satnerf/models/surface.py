@@ -69,7 +69,7 @@ from ..photometry import REFLECTANCE_MODELS
 from ..render import Composite, composite
 from ..surface.ambient import AmbientRaster, patch_geometry, scattered_irradiance
 from ..surface.density import band_sections, first_crossing, section_optical_depth
-from ..surface.footprint import view_footprint
+from ..surface.footprint import grid_box, view_footprint
 from ..surface.heightfield import FeatureField, HeightField, coarse_to_fine_weights, pyramid_resolutions
 from ..surface.shading import direct_reflectance, surface_normal
 from ..surface.visibility import SUN_ANGULAR_RADIUS_DEG, find_horizon, horizon_distances, sun_visibility
@@ -131,6 +131,8 @@ class SurfaceOptions:
     tiepoint_systematic_gsd: float = _f(0.5, "systematic error floor of the tie points' datum and tilt, in GSD "
                                              "(features matched under different suns shift together)", ge=0)
     curvature_weight: float = _f(0.1, "weight of the thin-plate curvature prior (keeps unobserved ground smooth)", ge=0)
+    sparse_view_smoothing: float = _f(0.0, "extra weight of the curvature prior (multiple of curvature_weight) where "
+                                           "fewer than two training views reach the ground", ge=0)
     slope_weight: float = _f(0.0, "weight of the membrane (slope) prior: ground no image informs continues level "
                                   "rather than along its boundary's tilt", ge=0)
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)", ge=0)
@@ -302,8 +304,12 @@ class SurfaceField(FieldModel):
         return torch.where(self.reached(xy), h, torch.full_like(h, math.nan))
 
     def reached(self, xy: torch.Tensor) -> torch.Tensor:
-        """Whether some training view reaches the lateral points ``xy (P, 2)`` (bool ``(P,)``):
-        the nearest node of the :attr:`reach` raster counts a view (outside it: no)."""
+        """Whether some training view reaches the lateral points ``xy (P, 2)`` (bool ``(P,)``)."""
+        return self.view_count(xy) > 0
+
+    def view_count(self, xy: torch.Tensor) -> torch.Tensor:
+        """Training views reaching the lateral points ``xy (P, 2)`` (long ``(P,)``): the nearest
+        node of the :attr:`reach` raster (outside it: 0)."""
         x0, x1, y0, y1 = (float(v) for v in self.reach_box)
         rows, cols = self.reach.shape
         u = (xy[..., 0].double() - x0) / (x1 - x0) * (cols - 1)
@@ -311,7 +317,15 @@ class SurfaceField(FieldModel):
         inside = (u >= -0.5) & (u <= cols - 0.5) & (v >= -0.5) & (v <= rows - 0.5)
         i = torch.clamp(torch.round(torch.nan_to_num(v)), 0, rows - 1).long()
         j = torch.clamp(torch.round(torch.nan_to_num(u)), 0, cols - 1).long()
-        return inside & (self.reach[i, j] > 0)
+        return torch.where(inside, self.reach[i, j].long(), torch.zeros_like(i))
+
+    def prior_weight(self, xy: torch.Tensor) -> torch.Tensor:
+        """Relative weight ``(P,)`` of the smoothness priors at ``xy (P, 2)``: ``1 +
+        sparse_view_smoothing`` where fewer than two training views reach the ground (no stereo:
+        at a grazing sun shading alone lets the height wander), else 1."""
+        k = self.opts.sparse_view_smoothing
+        one = torch.ones(xy.shape[:-1], dtype=xy.dtype, device=xy.device)
+        return one if k <= 0 else torch.where(self.view_count(xy) < 2, one * (1.0 + k), one)
 
     def albedo_at(self, xy: torch.Tensor) -> torch.Tensor:
         """Albedo ``(P,)`` (normalised intensity units) at lateral points ``xy (P, 2)``."""
@@ -551,7 +565,7 @@ class SurfaceField(FieldModel):
             hs = hev(xy, order=2)
             if self.opts.curvature_weight > 0:
                 # second derivatives times the GSD: the change of slope across one ground sample
-                bend = (hs.hxx ** 2 + 2 * hs.hxy ** 2 + hs.hyy ** 2).mean()
+                bend = ((hs.hxx ** 2 + 2 * hs.hxy ** 2 + hs.hyy ** 2) * self.prior_weight(xy)).mean()
                 out["curvature"] = self.opts.curvature_weight * bend * self._gsd_u ** 2
             if self.opts.slope_weight > 0:
                 out["slope"] = self.opts.slope_weight * (hs.hx ** 2 + hs.hy ** 2).mean()
@@ -641,6 +655,8 @@ class SurfaceField(FieldModel):
             How many training rays the model trained on (the sample's information is scaled up
             to them; default: the sample's size).
         """
+        import scipy.sparse as sp
+
         from ..surface.laplace import GaussianHeights, bspline_design, curvature_operator, slope_operator
 
         level = self.uncertainty_level()
@@ -675,7 +691,11 @@ class SurfaceField(FieldModel):
         x0, x1, y0, y1 = self.bounds
         dx, dy = (x1 - x0) / cells, (y1 - y0) / cells
         knots = (ny - 2) * (nx - 2)
-        terms = [(curvature_operator(ny, nx, dx, dy), n_all * self.opts.curvature_weight * self._gsd_u ** 2 /
+        yy, xx = torch.meshgrid(torch.linspace(y0, y1, ny - 2, dtype=torch.float64),
+                                torch.linspace(x0, x1, nx - 2, dtype=torch.float64), indexing="ij")
+        pw = self.prior_weight(torch.stack([xx, yy], -1).reshape(-1, 2)).double().numpy()
+        curv = sp.diags(np.sqrt(np.tile(pw, 3))) @ curvature_operator(ny, nx, dx, dy)  # as trained, per knot
+        terms = [(curv, n_all * self.opts.curvature_weight * self._gsd_u ** 2 /
                   (sigma_i2 * knots)),
                  (slope_operator(ny, nx, dx, dy), n_all * self.opts.slope_weight / (sigma_i2 * knots))]
         weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight}
@@ -784,8 +804,10 @@ def build_surface(config, scene: SceneInfo) -> SurfaceField:
     refl = resolve_reflectance(opts.reflectance_model, scene)
     a0 = opts.albedo_init if opts.albedo_init > 0 else estimate_albedo(ds, scene, "lunar-lambert" if refl == "auto"
                                                                        else refl)
+    # the ground the training views reach, within the default map grid's rectangle: a user's
+    # DEM has no holes where the images are, and no steps go to ground no product shows
     fp = view_footprint(ds, norm, list(scene.train_images) or list(range(scene.n_images)),
-                        margin=opts.footprint_margin)
+                        margin=opts.footprint_margin, limit=grid_box(norm, float(ds.gsd_m)))
     model = SurfaceField(config, scene, gsd_m=float(ds.gsd_m), anchors=built, albedo_init=a0, anchor_info=info,
                          footprint=fp, phase_ref_deg=median_phase(ds, scene))
     model.saturation.copy_(torch.as_tensor(saturation_levels(ds, scene), dtype=torch.float32))

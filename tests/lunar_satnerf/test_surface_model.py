@@ -247,31 +247,37 @@ def test_dem_is_the_height_field(trained):
     np.testing.assert_allclose(z.reshape(enu.shape[:2]) * norm.scale + norm.centre[2], enu[..., 2], atol=2e-3)
 
 
-def test_heights_wherever_the_views_reach_and_holes_beyond(trained):
-    """Coverage: a map grid larger than the scene (as a polar stereographic grid rotated against
-    the local frame is) gets a height wherever training views see the ground, also beyond the
-    scene's bounds, and NaN only where no training view reaches."""
+def test_heights_wherever_the_views_reach_and_holes_beyond(tmp_path):
+    """Coverage: near a pole the default map grid (polar stereographic) is rotated against the
+    local frame and its corners lie outside the scene's bounds; every cell of it that two
+    training views see gets a height, there too, and a larger grid is NaN where no view reaches."""
     from dem import MapGrid
     from cameras import lonlat_to_xyz
     from lunar_satnerf.surface.footprint import views_covering
 
-    norm, ds = trained.normalization, trained.dataset
-    big = MapGrid.for_site(norm.lon, norm.lat, (-200.0, 200.0, -200.0, 200.0), 4.0)
-    dem = trained.extract_dem(big)
-    lon, lat = big.lonlat()
-    enu = norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon))
-    train = ds.split_indices("train")
-    counts = [views_covering(ds, train, lonlat_to_xyz(lon, lat, np.full_like(lon, h), norm.body)).sum(0)
-              for h in norm.altitude]
-    seen = np.minimum(*counts) >= 2          # seen by two views wherever the ground lies in the slab
-    unseen = np.maximum(*counts) == 0        # no view at any height of the slab
-    inside = (np.abs(enu[..., 0]) < 50.0) & (np.abs(enu[..., 1]) < 50.0)
-    beyond = seen & ((np.abs(enu[..., 0]) > 52.5) | (np.abs(enu[..., 1]) > 52.5))
-    finite = np.isfinite(dem.heights)
-    assert np.isfinite(dem.heights[inside]).all()
-    assert beyond.sum() > 50 and finite[beyond].mean() > 0.98  # the views' margin beyond the bounds
+    root = add_lola(make_dataset(tmp_path / "pole", size=32, views=3, lon=45.0, lat=-89.5))
+    f = train_field(root, model="surface", iters=30, progress=False, anchors=("lola",), **FAST)
+    norm, ds = f.normalization, f.dataset
+
+    def seen_counts(grid):
+        lon, lat = grid.lonlat()
+        train = ds.split_indices("train")
+        counts = [views_covering(ds, train, lonlat_to_xyz(lon, lat, np.full_like(lon, h), norm.body)).sum(0)
+                  for h in norm.altitude]
+        enu = norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon))
+        out = (np.abs(enu[..., 0]) > 52.5) | (np.abs(enu[..., 1]) > 52.5)
+        return np.minimum(*counts), np.maximum(*counts), out
+
+    dem = f.extract_dem()
+    low, _, out = seen_counts(dem.grid)
+    seen, finite = low >= 2, np.isfinite(dem.heights)
+    assert (seen & out).sum() > 20 and finite[seen & out].mean() > 0.98  # corners beyond the bounds
     assert finite[seen].mean() > 0.99
-    assert unseen.sum() > 50 and not finite[unseen].any()
+    big = MapGrid.for_site(norm.lon, norm.lat, (-200.0, 200.0, -200.0, 200.0), 4.0)
+    dem = f.extract_dem(big)
+    _, high, _ = seen_counts(big)
+    # NaN where no view reaches, up to the footprint raster's node spacing at its edge
+    assert (high == 0).sum() > 50 and np.isfinite(dem.heights[high == 0]).mean() < 0.02
 
 
 def test_shadow_free_and_relit_renders(trained, tmp_path):
@@ -335,3 +341,24 @@ def test_checkpoint_resume_is_exact_with_scattered_light(tmp_path):
     for k in a:
         assert torch.equal(a[k], b[k]), k
     assert [h["loss"] for h in full.history] == [h["loss"] for h in resumed.history]
+
+
+def test_lit_error_does_not_grow_with_training_on_a_small_polar_scene(tmp_path):
+    """Stability (issue 15): on a small polar scene (grazing suns, a permanently shadowed floor,
+    scattered light, noise) the DEM error on the cells lit in every view at the end of a budget
+    is at most 10 % above its error after the budget's first quarter."""
+    from lunar_satnerf.scene import simulate
+    from lunar_satnerf.scoring import TruthScorer
+
+    root = simulate("polar", tmp_path / "polar", views=4, size=40, seed=5)
+    scorer = TruthScorer(load_dataset(root))
+    iters, lit = 160, {}
+
+    def grade(rec, f):
+        if rec["iter"] >= iters // 4 and not lit:
+            lit["quarter"] = scorer.score(f.extract_dem())["lit"]["mae"]
+
+    f = train_field(root, model="surface", iters=iters, progress=False, callback=grade, **FAST)
+    assert all(math.isfinite(h["loss"]) for h in f.history)
+    lit["end"] = scorer.score(f.extract_dem())["lit"]["mae"]
+    assert lit["end"] <= 1.1 * lit["quarter"], lit

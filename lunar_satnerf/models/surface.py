@@ -69,7 +69,7 @@ from ..photometry import REFLECTANCE_MODELS
 from ..render import Composite, composite
 from ..surface.ambient import AmbientRaster, patch_geometry, scattered_irradiance
 from ..surface.density import band_sections, first_crossing, section_optical_depth
-from ..surface.footprint import grid_box, view_footprint
+from ..surface.footprint import view_footprint
 from ..surface.heightfield import FeatureField, HeightField, coarse_to_fine_weights, pyramid_resolutions
 from ..surface.shading import direct_reflectance, surface_normal
 from ..surface.visibility import SUN_ANGULAR_RADIUS_DEG, find_horizon, horizon_distances, sun_visibility
@@ -804,10 +804,9 @@ def build_surface(config, scene: SceneInfo) -> SurfaceField:
     refl = resolve_reflectance(opts.reflectance_model, scene)
     a0 = opts.albedo_init if opts.albedo_init > 0 else estimate_albedo(ds, scene, "lunar-lambert" if refl == "auto"
                                                                        else refl)
-    # the ground the training views reach, within the default map grid's rectangle: a user's
-    # DEM has no holes where the images are, and no steps go to ground no product shows
+    # the ground the training views reach: a user's DEM has no holes where the images are
     fp = view_footprint(ds, norm, list(scene.train_images) or list(range(scene.n_images)),
-                        margin=opts.footprint_margin, limit=grid_box(norm, float(ds.gsd_m)))
+                        margin=opts.footprint_margin)
     model = SurfaceField(config, scene, gsd_m=float(ds.gsd_m), anchors=built, albedo_init=a0, anchor_info=info,
                          footprint=fp, phase_ref_deg=median_phase(ds, scene))
     model.saturation.copy_(torch.as_tensor(saturation_levels(ds, scene), dtype=torch.float32))

@@ -22,7 +22,7 @@ import numpy as np
 
 from cameras import lonlat_to_xyz
 
-__all__ = ["views_covering", "Footprint", "view_footprint", "grid_box", "FOOTPRINT_NODES"]
+__all__ = ["views_covering", "Footprint", "view_footprint", "FOOTPRINT_NODES"]
 
 #: nodes per side of the raster on which a footprint's view counts are kept
 FOOTPRINT_NODES = 129
@@ -82,31 +82,13 @@ def _reach(dataset, norm, indices, cameras, box, nodes: int) -> np.ndarray:
     return seen.sum(0).astype(np.uint8)
 
 
-def grid_box(norm, gsd_m: float) -> tuple[float, float, float, float]:
-    """``(e_min, e_max, n_min, n_max)`` local metres holding the default map grid of the scene
-    (:func:`lunar_satnerf.products.default_grid`: its site and bounds at the posting of
-    ``gsd_m``), half a posting wider. A polar stereographic grid is rotated against the local
-    frame, so its corners lie outside the bounds."""
-    from dem import MapGrid
-
-    posting = MapGrid.posting_from_gsd(gsd_m)
-    grid = MapGrid.for_site(norm.lon, norm.lat, (*norm.east, *norm.north), posting, body=norm.body)
-    lon, lat = grid.lonlat()
-    enu = norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon))
-    pad = 0.5 * float(posting)
-    return (float(enu[..., 0].min()) - pad, float(enu[..., 0].max()) + pad,
-            float(enu[..., 1].min()) - pad, float(enu[..., 1].max()) + pad)
-
-
-def view_footprint(dataset, norm, indices, *, margin: float = 0.5, limit=None,
-                   nodes: int = FOOTPRINT_NODES) -> Footprint:
+def view_footprint(dataset, norm, indices, *, margin: float = 0.5, nodes: int = FOOTPRINT_NODES) -> Footprint:
     """The :class:`Footprint` of the views ``indices`` of ``dataset``.
 
     The search covers the scene's bounds widened by ``margin`` times their extent on every side
-    (the cap: 0 keeps the bounds), within ``limit`` (a local box, e.g. :func:`grid_box`: the
-    ground a product shows; ``None``: no limit); the box is the bounding box of the nodes some
-    view reaches, one search node wider, and at least the bounds plus 2 % (what the training
-    rays of the bounds need).
+    (the cap: 0 keeps the bounds); the box is the bounding box of the nodes some view reaches,
+    one search node wider, and at least the bounds plus 2 % (what the training rays of the
+    bounds need).
 
     >>> # doctest: +SKIP
     >>> fp = view_footprint(ds, norm, ds.split_indices("train"))
@@ -121,9 +103,6 @@ def view_footprint(dataset, norm, indices, *, margin: float = 0.5, limit=None,
         box = base
     else:
         search = (e0 - margin * w, e1 + margin * w, n0 - margin * h, n1 + margin * h)
-        if limit is not None:
-            search = (max(search[0], limit[0]), min(search[1], limit[1]),
-                      max(search[2], limit[2]), min(search[3], limit[3]))
         cnt = _reach(dataset, norm, indices, cameras, search, _SEARCH_NODES)
         rows, cols = np.nonzero(cnt > 0)
         if rows.size == 0:

@@ -157,6 +157,7 @@ def score(ds_dir: Path, dem_path: Path) -> dict:
     for name, mask in (("shadow", shadow), ("cast", cast)):
         sel = err[mask & np.isfinite(err)] if mask is not None else np.zeros(0)
         out[f"{name}_max_too_high_gsd"] = float(sel.max() / gsd) if sel.size else None
+        out[f"{name}_over_2gsd"] = int(np.sum(sel > 2.0 * gsd))      # cells more than 2 GSD too high
     return out
 
 
@@ -181,11 +182,17 @@ def run_build(band: str, ds_dir: Path, budget: str, cache: Path, threads: int | 
 
 
 def _lola_summary(report: dict) -> dict | None:
+    """The report's headline LOLA check (held-out shots), with the residuals on the anchored shots
+    beside it (``anchor_shots``: how well the DEM fits what it was anchored on)."""
     a = report.get("altimetry")
     if not a or not a.get("n"):
         return None
     keep = ("shots", "n", "median", "nmad", "rmse", "le90", "n_outliers_excluded")
-    return {k: a.get(k) for k in keep if k in a}
+    out = {k: a.get(k) for k in keep if k in a}
+    b = report.get("altimetry_anchor_shots")
+    if b and b.get("n"):
+        out["anchor_shots"] = {k: b.get(k) for k in keep if k in b}
+    return out
 
 
 def _load_rows(path: Path) -> list:
@@ -228,14 +235,15 @@ def write_report(rows: list, path: Path) -> None:
                   f"(GSD {r0['gsd_m']:.1f} m; L1 best-fit plane MAE {r0['plane_l1_mae']:.1f} m)", "",
                   "| budget | steps | train s | MAE m | MAE GSD | NMAD GSD | RMSE GSD | LE90 GSD | lit MAE GSD | "
                   "lit LE90 GSD | shadow MAE GSD | cast MAE GSD | cast LE90 GSD | cast max too high GSD | "
-                  "beats L1 plane | load |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
+                  "cast cells > 2 GSD high | beats L1 plane | load |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|"]
         for r in band_rows:
             a, li, sh, ca = r["all"], r["lit"] or {}, r["shadow"] or {}, r.get("cast") or {}
             lines.append(f"| {r['budget']} | {r['iters']} | {r['train_s']:.0f} | {a['mae']:.2f} | {a['mae_gsd']:.2f} | "
                          f"{a['nmad_gsd']:.2f} | {a['rmse_gsd']:.2f} | {a['le90_gsd']:.2f} | "
                          f"{_fmt(li.get('mae_gsd'))} | {_fmt(li.get('le90_gsd'))} | {_fmt(sh.get('mae_gsd'))} | "
                          f"{_fmt(ca.get('mae_gsd'))} | {_fmt(ca.get('le90_gsd'))} | "
-                         f"{_fmt(r.get('cast_max_too_high_gsd'))} | "
+                         f"{_fmt(r.get('cast_max_too_high_gsd'))} | {_count(r, 'cast')} | "
                          f"{'yes' if r['beats_l1_plane'] else 'no'} | {r['load_start']:.1f}-{r['load_end']:.1f} |")
         lines.append("")
         lola = [r for r in band_rows if r.get("altimetry")]
@@ -243,11 +251,16 @@ def write_report(rows: list, path: Path) -> None:
             a = lola[-1]["altimetry"]
             lines += [f"DEM vs LOLA as the last build's report headlines it ({a.get('shots', 'all')} shots): "
                       f"n {a.get('n')}, median {_fmt(a.get('median'))} m, NMAD {_fmt(a.get('nmad'))} m, "
-                      f"RMSE {_fmt(a.get('rmse'))} m.", ""]
-    cfg = make_config("surface")
-    lines += [f"`default` is the budget `lunar-dem build` uses when given none (the standard quality's "
-              f"{cfg.train.iters} steps).", ""]
+                      f"RMSE {_fmt(a.get('rmse'))} m" + _anchored_lola(a.get("anchor_shots")) + ".", ""]
+    lines += _budget_choice(latest, make_config("surface").train.iters)
     path.write_text("\n".join(lines) + "\n")
+
+
+def _anchored_lola(b: dict | None) -> str:
+    if not b:
+        return ""
+    return (f"; on the {b.get('n')} shots it anchored on (labelled so in the report, not a check): median "
+            f"{_fmt(b.get('median'))} m, NMAD {_fmt(b.get('nmad'))} m, RMSE {_fmt(b.get('rmse'))} m")
 
 
 def _budget_order(latest, band):
@@ -270,10 +283,42 @@ def _scene_paragraph() -> str:
             "above 2, other work shared them: budgets are wall-clock seconds, so `steps` is what the build got).")
 
 
+def _count(r: dict, name: str) -> str:
+    n, cells = r.get(f"{name}_over_2gsd"), (r.get(name) or {}).get("n")
+    return "-" if n is None or not cells else f"{n} of {cells}"
+
+
+#: a budget is on the plateau of its scene's curve when its MAE is within this factor of the best
+PLATEAU = 1.10
+
+
+def _budget_choice(latest, default_iters: int) -> list:
+    """The default budget against the curve: per scene, the fewest steps on the plateau."""
+    out = ["## The default budget, from these curves", "",
+           f"`default` is the budget `lunar-dem build` uses when given none: the standard quality's "
+           f"{default_iters} steps (a step count, so a busy machine makes a build slower, never worse). Per scene: "
+           f"the best MAE over its budgets, the fewest steps of a build within {PLATEAU:.2f}x of it (the "
+           "plateau), and where the default stands.", "",
+           "| scene | best MAE GSD | fewest steps on the plateau | most steps off the plateau | default MAE / best | "
+           "default on the plateau |", "|---|---:|---:|---:|---:|---|"]
+    for band in SUNS:
+        rows = [latest[(band, b)] for b in _budget_order(latest, band)]
+        if not rows:
+            continue
+        best = min(r["all"]["mae_gsd"] for r in rows)
+        on = [r["iters"] for r in rows if r["all"]["mae_gsd"] <= PLATEAU * best]
+        off = [r["iters"] for r in rows if r["all"]["mae_gsd"] > PLATEAU * best]
+        d = latest.get((band, "default"))
+        ratio = "-" if d is None else f"{d['all']['mae_gsd'] / best:.2f}"
+        ok = "-" if d is None else ("yes" if d["all"]["mae_gsd"] <= PLATEAU * best else "no")
+        out.append(f"| {band} | {best:.3f} | {min(on)} | {max(off) if off else '-'} | {ratio} | {ok} |")
+    return out + [""]
+
+
 def _targets(latest) -> list:
     out = ["## Against the done-when of issue 15 (with the defaults)", "",
-           "| scene | target MAE | default-budget MAE GSD | LE90 GSD (< 1) | cast-shadow max too high GSD (< 2) | met |",
-           "|---|---:|---:|---:|---:|---|"]
+           "| scene | target MAE | default-budget MAE GSD | LE90 GSD (< 1) | cast-shadow max too high GSD (< 2) | "
+           "cast cells > 2 GSD high | met |", "|---|---:|---:|---:|---:|---:|---|"]
     for band, target in TARGETS.items():
         r = latest.get((band, "default"))
         if r is None:
@@ -282,7 +327,7 @@ def _targets(latest) -> list:
         high = r.get("cast_max_too_high_gsd")
         ok = a["mae_gsd"] < target and a["le90_gsd"] < 1.0 and high is not None and high < 2.0
         out.append(f"| {band} | < {target} GSD | {a['mae_gsd']:.2f} | {a['le90_gsd']:.2f} | "
-                   f"{_fmt(high)} | {'yes' if ok else 'no'} |")
+                   f"{_fmt(high)} | {_count(r, 'cast')} | {'yes' if ok else 'no'} |")
     return out + [""]
 
 
@@ -299,8 +344,9 @@ def main(argv=None) -> None:
             if (r["scene"], r["budget"]) in seen:
                 continue
             seen.add((r["scene"], r["budget"]))
-            r.update(score(dataset(r["scene"], specs[r["scene"]], cache),
-                           cache / "builds" / f"{r['scene']}_{r['budget']}" / "dem.tif"))
+            build_dir = cache / "builds" / f"{r['scene']}_{r['budget']}"
+            r.update(score(dataset(r["scene"], specs[r["scene"]], cache), build_dir / "dem.tif"))
+            r["altimetry"] = _lola_summary(json.loads((build_dir / "report.json").read_text()))
             r["rescored"] = datetime.datetime.now().isoformat(timespec="seconds")
         _save_rows(rows_path, rows)
         write_report(rows, Path(args.out))

@@ -191,8 +191,25 @@ def bounce_rows(ff, scene, spec, cams, caster, per_view, repeats, max_bounces: i
         key = f"secondary_illumination, {b} bounce{'s' if b > 1 else ''}"
         per_view(key, run)
         rows.append({"bounces": b, "key": key, "floor_irradiance": float(np.median(floor_e)),
-                     "floor_patches": int(floor.sum())})
+                     "floor_patches": int(floor.sum()),
+                     "further_s": _further_bounces_s(ff, b) if b > 1 else None})
     return rows
+
+
+def _further_bounces_s(ff, bounces: int, repeats: int = 20) -> float:
+    """CPU seconds of bounces 2 ... ``bounces`` alone (:func:`multiple_bounces` on the scene's form
+    factors), median of ``repeats``: the part of a view's cost that grows with ``bounces``, too
+    small to see beside the shadow visibility of the sources in one view's time. It includes one
+    float64 copy of the form factors, made whatever the count."""
+    from lunar_satnerf.scene.scattering import multiple_bounces
+
+    first = np.ones(ff.form.shape[0])
+    times = []
+    for _ in range(repeats):
+        with _Clock() as k:
+            multiple_bounces(ff.form, ff.albedo.ravel(), first, bounces)
+        times.append(k.cpu)
+    return _median(times)
 
 
 def _machine() -> str:
@@ -205,19 +222,21 @@ def _bounce_table(r) -> list[str]:
     first = rows[0]["floor_irradiance"]
     out = [f"### `{r['preset']}`: each bounce of `secondary_illumination` (`scattering.bounces`)", "",
            f"Per view: the scattered irradiance with `bounces` scatterings (the once-per-scene form factors are "
-           f"shared); on the permanently shadowed floor ({rows[0]['floor_patches']} patches within "
+           f"shared; mostly the solar visibility of the source patches); `bounces 2 ... n alone`: the CPU time of "
+           f"the further bounces by themselves (one product with the form factors each, after one float64 copy of "
+           f"them; median of 20); on the permanently shadowed floor ({rows[0]['floor_patches']} patches within "
            f"{POLAR_FLOOR[2]:.0f} m of the 800 m crater's centre), the mean scattered irradiance (solar "
            "irradiance units: the floor's I/F is albedo x this), median over the views.", "",
-           "| bounces | per view (s) | added by the last bounce (s) | per view / base render | floor irradiance | "
+           "| bounces | per view (s) | bounces 2 ... n alone (ms) | per view / base render | floor irradiance | "
            "vs 1 bounce | added by the last bounce |", "|---:|---:|---:|---:|---:|---:|---:|"]
-    prev_t, prev_e = None, None
+    prev_e = None
     for row in rows:
         t = r["per_view"][row["key"]]
         e = row["floor_irradiance"]
-        dt = "-" if prev_t is None else f"{t - prev_t:+.3f}"
+        dt = "-" if row.get("further_s") is None else f"{1e3 * row['further_s']:.2f}"
         de = "-" if prev_e is None else f"{100.0 * (e - prev_e) / prev_e:+.1f} %"
         out.append(f"| {row['bounces']} | {t:.3f} | {dt} | {t / base:.2f} | {e:.3e} | {e / first:.3f} | {de} |")
-        prev_t, prev_e = t, e
+        prev_e = e
     return out + [""]
 
 

@@ -158,6 +158,27 @@ def score(ds_dir: Path, dem_path: Path) -> dict:
         sel = err[mask & np.isfinite(err)] if mask is not None else np.zeros(0)
         out[f"{name}_max_too_high_gsd"] = float(sel.max() / gsd) if sel.size else None
         out[f"{name}_over_2gsd"] = int(np.sum(sel > 2.0 * gsd))      # cells more than 2 GSD too high
+    if cast is not None:
+        out["cast_by_edge"] = _by_edge_distance(err, cast, gsd)
+    return out
+
+
+#: bands of a cell's distance from the DEM grid's edge, in cells (the last one open)
+EDGE_BANDS = (0, 1, 2, 3)
+
+
+def _by_edge_distance(err: np.ndarray, mask: np.ndarray, gsd: float) -> list[dict]:
+    """Cast-shadow cells by their distance from the grid's edge (cells): count, largest height
+    excess (GSD) and cells more than 2 GSD too high, per band of :data:`EDGE_BANDS`."""
+    rows, cols = np.indices(err.shape)
+    edge = np.minimum(np.minimum(rows, err.shape[0] - 1 - rows), np.minimum(cols, err.shape[1] - 1 - cols))
+    out = []
+    for k, lo in enumerate(EDGE_BANDS):
+        band = edge >= lo if k == len(EDGE_BANDS) - 1 else edge == lo
+        sel = err[band & mask & np.isfinite(err)]
+        out.append({"edge_cells": f"{lo}+" if k == len(EDGE_BANDS) - 1 else str(lo), "n": int(sel.size),
+                    "max_too_high_gsd": float(sel.max() / gsd) if sel.size else None,
+                    "over_2gsd": int(np.sum(sel > 2.0 * gsd))})
     return out
 
 
@@ -252,6 +273,7 @@ def write_report(rows: list, path: Path) -> None:
             lines += [f"DEM vs LOLA as the last build's report headlines it ({a.get('shots', 'all')} shots): "
                       f"n {a.get('n')}, median {_fmt(a.get('median'))} m, NMAD {_fmt(a.get('nmad'))} m, "
                       f"RMSE {_fmt(a.get('rmse'))} m" + _anchored_lola(a.get("anchor_shots")) + ".", ""]
+    lines += _edge_table(latest)
     lines += _budget_choice(latest, make_config("surface").train.iters)
     path.write_text("\n".join(lines) + "\n")
 
@@ -281,6 +303,23 @@ def _scene_paragraph() -> str:
             "tangent plane, hidden by terrain) in at least one view (`truth/cast_shadow_fraction.tif`); "
             "`cast max too high`: the largest DEM-minus-truth over cast-shadow cells (a shadowed floor filled in). `load`: the machine's 1-minute load average at the build's start and end (2 cores; "
             "above 2, other work shared them: budgets are wall-clock seconds, so `steps` is what the build got).")
+
+
+def _edge_table(latest) -> list:
+    """Where the default builds' cast-shadow cells go wrong: by distance from the grid's edge."""
+    rows = [(band, latest[(band, "default")]) for band in SUNS
+            if (band, "default") in latest and latest[(band, "default")].get("cast_by_edge")]
+    if not rows:
+        return []
+    out = ["## Cast-shadow cells by distance from the DEM's edge (default budget)", "",
+           "The DEM grid's cells counted from its nearest edge (0: the border row or column; one cell is "
+           "3 GSD); per band, the cast-shadow cells, the largest height excess and the cells more than "
+           "2 GSD too high.", "",
+           "| scene | cells from the edge | cast cells | max too high GSD | > 2 GSD high |", "|---|---|---:|---:|---:|"]
+    for band, r in rows:
+        for e in r["cast_by_edge"]:
+            out.append(f"| {band} | {e['edge_cells']} | {e['n']} | {_fmt(e['max_too_high_gsd'])} | {e['over_2gsd']} |")
+    return out + [""]
 
 
 def _count(r: dict, name: str) -> str:

@@ -61,7 +61,8 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                         f"independent check (default {LOLA_HOLDOUT_EVERY}; 0 for none)")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="torch / BLAS threads (default: the cores this process may use, shared with the other "
-                        "builds running on them; or LUNAR_DEM_THREADS, or OMP_NUM_THREADS where set)")
+                        "builds running on them and capped by the cores other work leaves free; or "
+                        "LUNAR_DEM_THREADS, or OMP_NUM_THREADS where set)")
     p.add_argument("--tr", type=float, default=None, metavar="METRES", help="DEM posting (default 3 x GSD)")
     p.add_argument("--t-srs", default=None, metavar="CRS", help="products' CRS, e.g. IAU_2015:30135")
     add_common(p)

@@ -15,7 +15,11 @@ in :func:`claims_dir`, and takes ``max(1, cores // builds)`` threads, ``builds``
 live claims (a process of this host still running) whose CPU sets overlap its own. It checks
 again at every training record (:meth:`ThreadShare.__call__`), so a build started alone uses
 every core, gives half back when a second starts beside it, and takes them again when that one
-ends. A claim is removed when the build ends; one left by a killed process is ignored (and
+ends. Work other than builds counts too: the machine's 1-minute load average less this build's
+own threads is the cores' worth already busy, and the share is capped by the cores left
+(:func:`_free_cores`, at least 1): on this 2-core machine, crowded by other work (load ~25), a
+build alone with 2 threads took 1.34 s per step where two builds of 1 thread took 0.31 s
+(docs/benchmarks/threads.md). A claim is removed when the build ends; one left by a killed process is ignored (and
 removed) once its process is gone.
 
 **Who decides**, in order: an explicit count (``lunar-dem build --threads``, or the
@@ -114,6 +118,27 @@ def claims_dir() -> Path:
     return Path(os.environ.get(CLAIMS_ENV) or Path(tempfile.gettempdir()) / "lunar-dem-threads")
 
 
+def _load_average() -> float | None:
+    """The machine's 1-minute load average, or ``None`` where the platform has none."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
+
+
+def _free_cores(cores: int, load: float | None, own_threads: int) -> int:
+    """Of ``cores``, those not busy with other work: ``cores - (load - own_threads)``, rounded,
+    between 1 and ``cores`` (``cores`` without a load average).
+
+    >>> _free_cores(2, 2.1, 2), _free_cores(2, 25.0, 2), _free_cores(4, 2.2, 1), _free_cores(4, None, 0)
+    (2, 1, 3, 4)
+    """
+    if load is None:
+        return cores
+    other = max(0.0, load - own_threads)
+    return int(min(cores, max(1, round(cores - other))))
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -168,6 +193,7 @@ class ThreadShare:
         self.claim = self.folder / f"{socket.gethostname()}-{os.getpid()}.json"
         self.threads = None
         self.builds = 1
+        self.load = None
         self.changes = 0
 
     # ---- the share ----------------------------------------------------------------------
@@ -198,7 +224,8 @@ class ThreadShare:
         if self.fixed is not None:
             return self.fixed
         self.builds = self.sharing()
-        n = max(1, self.cores // self.builds)
+        self.load = _load_average()
+        n = max(1, min(self.cores // self.builds, _free_cores(self.cores, self.load, self.threads or 0)))
         if self.worker_threads:
             n = min(n, int(self.worker_threads))
         return n
@@ -244,12 +271,14 @@ class ThreadShare:
         if self.fixed is not None:
             return f"set by {self.source}"
         cap = f", capped by the Dask worker's {self.worker_threads}" if self.worker_threads else ""
-        return f"{self.cores} usable core(s) shared by {self.builds} build(s){cap}"
+        load = "" if self.load is None else f", machine load {self.load:.1f}"
+        return f"{self.cores} usable core(s) shared by {self.builds} build(s){load}{cap}"
 
     def report(self) -> dict:
         """The build report's ``threads`` entry."""
         return {"torch": self.threads, "source": self.source or "shared", "usable_cores": self.cores,
-                "builds_sharing": self.builds, "worker_threads": self.worker_threads, "changes": self.changes,
+                "builds_sharing": self.builds, "machine_load": self.load, "worker_threads": self.worker_threads,
+                "changes": self.changes,
                 "rule": self.describe()}
 
 

@@ -23,6 +23,7 @@ def machine(monkeypatch, tmp_path):
     before = torch.get_num_threads()
     monkeypatch.setattr(threads, "_affinity", lambda: {0, 1, 2, 3})
     monkeypatch.setattr(threads, "cgroup_cpu_quota", lambda: None)
+    monkeypatch.setattr(threads, "_load_average", lambda: 0.0)     # a quiet machine
     for var in ("OMP_NUM_THREADS", threads.THREADS_ENV):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setenv(threads.CLAIMS_ENV, str(tmp_path / "claims"))
@@ -69,6 +70,23 @@ def test_a_build_alone_takes_every_core_and_shares_them_with_a_second(machine):
         rep = share.report()
         assert rep["source"] == "shared" and rep["usable_cores"] == 4 and "shared by 1 build" in rep["rule"]
     assert not share.claim.exists()
+
+
+def test_other_work_on_the_cores_leaves_fewer_threads(machine, monkeypatch):
+    load = {"now": 25.0}                                       # crowded by work other than builds
+    monkeypatch.setattr(threads, "_load_average", lambda: load["now"])
+    with ThreadShare() as share:
+        assert share.threads == 1 == torch.get_num_threads()
+        assert share.report()["machine_load"] == 25.0 and "machine load 25.0" in share.report()["rule"]
+        load["now"] = 2.4                                      # our 1 thread and 1.4 cores of others
+        share(None, None)
+        assert share.threads == 3
+        load["now"] = 3.0                                      # our 3 threads, nothing else
+        share(None, None)
+        assert share.threads == 4
+        _claim(machine, os.getppid(), [0, 1])                  # a second build: the claims still rule
+        share(None, None)
+        assert share.threads == 2
 
 
 def test_dead_and_disjoint_claims_do_not_count(machine):

@@ -176,7 +176,7 @@ class DensityOptions:
     beta_min: float = _f(0.05, "floor of the per-ray uncertainty beta (satnerf)")
     beta_start: float = _f(0.25, "share of the budget trained on the plain squared error before the uncertainty "
                                  "weighting starts (satnerf; Sat-NeRF too starts it after its first epochs: a "
-                                 "beta learned on an unformed surface down-weights the pixels that would form "
+                                 "beta learned on an unformed surface would down-weight the pixels that form "
                                  "it)", ge=0, le=1)
     beta_nll_power: float = _f(0.5, "p of the beta-NLL weight (beta / beta_min)^(2p) of each pixel's uncertainty "
                                      "loss (satnerf; Seitzer et al. 2022 recommend 0.5; 0: Sat-NeRF's own loss, "

@@ -88,8 +88,7 @@ class SatNeRF(SNeRF):
 
         Why the weight: at its optimum ``beta = sqrt(2) |error|`` Sat-NeRF's term is flat in the
         error, so a learned beta of ~2 ``beta_min`` quarters the images' pull against the anchors'
-        and the priors' (measured on ``large``, 800 steps: the surface stayed 2.1 m above the truth,
-        MAE 3.9 m, where S-NeRF reached 2.0 m; a 25 % warm-up alone did not help, 4.8 m)."""
+        and the priors' (docs/benchmarks/field.md measures the default)."""
         err2 = (result.channels["radiance"] - target) ** 2
         if self.training and float(self.progress) < float(self.config.options.beta_start):
             return err2.mean(), {"mse": err2.mean().detach(), "beta": result.channels["beta"].mean().detach()}

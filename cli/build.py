@@ -57,6 +57,17 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                         "anchors, the other models' depth supervision ('' for none; default both)")
     p.add_argument("--tr", type=float, default=None, metavar="METRES", help="DEM posting (default 3 x GSD)")
     p.add_argument("--t-srs", default=None, metavar="CRS", help="products' CRS, e.g. IAU_2015:30135")
+    t = p.add_argument_group("tiles on Dask (a site built as overlapping tiles, mosaicked)")
+    t.add_argument("--tile-size", type=float, default=None, metavar="METRES",
+                   help="build the site as square tiles of this side; each trains on the rays that see it "
+                        "and writes OUT/tiles/ROW_COL/; the budgets apply per tile")
+    t.add_argument("--tile-overlap", type=float, default=0.0, metavar="METRES",
+                   help="width of the strip two neighbouring tiles share, feathered in the mosaic (default 0)")
+    t.add_argument("--workers", type=int, default=None,
+                   help="local Dask worker processes (default one per core, at most one per tile)")
+    t.add_argument("--threads-per-worker", type=int, default=1, help="threads (and torch threads) per worker (default 1)")
+    t.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run the tiles on this running Dask scheduler instead of local workers")
     add_common(p)
     p.set_defaults(func=run)
     return p
@@ -66,13 +77,49 @@ def run(args) -> int:
     from lunar_satnerf.pipeline import build
 
     anchors = None if args.anchors is None else tuple(a for a in args.anchors.split(",") if a.strip())
+    tiles = _tile_options(args)
     report = build(args.dataset, args.out, model=args.model, quality=args.quality, max_seconds=args.max_seconds,
                    iters=args.iters, bundle_adjust=args.bundle_adjust, resume=args.resume,
                    overwrite=args.overwrite, seed=args.seed, anchors=anchors, posting_m=args.tr,
                    t_srs=args.t_srs, progress=progress_enabled(args), checkpoint_seconds=args.checkpoint_interval,
-                   allow_outside_paths=args.allow_outside_paths)
-    emit(args, report, summary(report))
-    return 0
+                   allow_outside_paths=args.allow_outside_paths, tiles=tiles)
+    emit(args, report, summary(report) if tiles is None else tiled_summary(report))
+    return 1 if report.get("tiles_failed") else 0
+
+
+def _tile_options(args):
+    from lunar_satnerf.errors import ConfigError
+    from lunar_satnerf.tiles import TileOptions
+
+    if args.tile_size is None:
+        given = [f for f, v in (("--workers", args.workers), ("--scheduler", args.scheduler)) if v is not None]
+        if given or args.tile_overlap:
+            raise ConfigError(f"{(given or ['--tile-overlap'])[0]} applies to tiled builds only; give --tile-size METRES")
+        return None
+    tiles = TileOptions(size_m=args.tile_size, overlap_m=args.tile_overlap, workers=args.workers,
+                        threads_per_worker=args.threads_per_worker, scheduler=args.scheduler)
+    tiles.check()
+    return tiles
+
+
+def tiled_summary(report: dict) -> str:
+    """A short table of a tiled build's report: tiles, seams, failures, accuracy."""
+    items = report["tiles"]["items"]
+    counts = {}
+    for it in items:
+        counts[it.get("status", "?")] = counts.get(it.get("status", "?"), 0) + 1
+    lines = [f"built {', '.join(report['products'].values())} from {len(items)} tiles ("
+             + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) + ")"]
+    for f in report.get("tiles_failed", []):
+        lines.append(f"tile {f['name']} FAILED: {f['error']}  (rerun with --resume to build only what is missing)")
+    for s in report.get("seams", []):
+        lines.append(f"seam {s['tiles'][0]} / {s['tiles'][1]}: RMS {s['rms']:.3f} m ({s['rms_gsd']:.2f} GSD), "
+                     f"mean {s['mean']:+.3f} m over {s['n']} cells")
+    t = report.get("truth")
+    if t and t.get("n"):
+        lines.append(f"mosaic vs truth: MAE {t['mae']:.3f} m ({t['mae_gsd']:.2f} GSD)  RMSE {t['rmse']:.3f} m")
+    lines.append("seconds:       " + "  ".join(f"{k} {v:.1f}" for k, v in report["timings"].items()))
+    return "\n".join(lines)
 
 
 def summary(report: dict) -> str:

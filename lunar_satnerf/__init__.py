@@ -14,6 +14,7 @@ __all__ = lazy_package(__name__, """
     dataset: Dataset load_dataset
     train: train_field TrainedField load_field
     pipeline: build BuildOptions
+    tiles: TileOptions
     adjust: adjust_dataset AdjustOptions
     scoring: TruthScorer
 """, extra=["__version__"])

@@ -494,32 +494,58 @@ class ImageRays:
         return int(self.origins.shape[0])
 
 
+def _window_rays(dataset, i: int, norm: SceneNormalization, cap: int | None, rng) -> tuple:
+    """The kept rays of image ``i``: its footprint window read strip by strip, rays cast per strip,
+    only the rays that see the floor kept (float32 geometry, float64 values and pixels)."""
+    from .imagesource import WindowedImage, footprint_window, strip_rows
+
+    rec, cam = dataset.images[i], dataset.load_camera(i)
+    window = footprint_window(cam, norm.frame, (*norm.east, *norm.north), norm.altitude)
+    if window is None:
+        return i, []
+    c0, r0, c1, r1 = window
+    with WindowedImage(rec.image, rec.radiometric_scale, rec.radiometric_offset) as img:
+        if (img.width, img.height) != (cam.width, cam.height):
+            raise DatasetError(f"image {rec.name!r}: {rec.image.name} is {img.width} x {img.height} px but its camera "
+                               f"{rec.camera.name} is {cam.width} x {cam.height}; fix the camera file or the image")
+        area, cols = (c1 - c0) * (r1 - r0), c1 - c0
+        sel = np.sort(rng.choice(area, size=cap, replace=False)) if cap is not None and area > cap else None
+        chunks = []
+        for row0, strip in img.strips(window, strip_rows(cols)):
+            flat = np.arange((row0 - r0) * cols, (row0 - r0 + strip.shape[0]) * cols)
+            if sel is not None:
+                flat = sel[(sel >= flat[0]) & (sel <= flat[-1])]
+                if flat.size == 0:
+                    continue
+            pix = np.stack([c0 + flat % cols + 0.5, r0 + flat // cols + 0.5], axis=-1).astype(np.float64)
+            vals = strip.reshape(-1)[flat - (row0 - r0) * cols]
+            bundle, _ = camera_rays(cam, norm, pix=pix)
+            keep = bundle.floor & np.isfinite(vals)
+            chunks.append({"origins": bundle.origins[keep].astype(np.float32), "dirs": bundle.dirs[keep].astype(np.float32),
+                           "near": bundle.near[keep].astype(np.float32), "far": bundle.far[keep].astype(np.float32),
+                           "vals": vals[keep], "pix": pix[keep]})
+    return i, chunks
+
+
 def dataset_rays(dataset, norm: SceneNormalization, indices, intensity_scale: float | None = None,
                  max_rays_per_image: int | None = None, seed: int = 0) -> ImageRays:
     """Rays of the images ``indices`` of ``dataset`` that see the ground inside the scene.
 
-    Pixels whose ray misses the slab, leaves through the sides, or whose value is not finite are
-    dropped. ``intensity_scale`` defaults to the 99.9th percentile of the kept pixels (1 where
-    they are all 0). ``max_rays_per_image`` keeps a random subset (seeded) per image.
+    Each image is read only inside the window where the scene's box can appear
+    (:func:`lunar_satnerf.imagesource.footprint_window`), strip by strip, and its rays are cast
+    per strip, so the float64 working memory is one strip's, not one image's. Pixels whose ray
+    misses the slab, leaves through the sides, or whose value is not finite are dropped.
+    ``intensity_scale`` defaults to the 99.9th percentile of the kept pixels (1 where they are
+    all 0). ``max_rays_per_image`` keeps a random subset (seeded) of each image's window.
     """
     indices = list(indices)
     if not indices:
         raise DatasetError("no images to train on: the dataset's 'train' split is empty; mark some images "
                            "'split': 'train' in scene.json")
     rng = np.random.default_rng(seed)
-    parts = []
-    for i in indices:
-        cam = dataset.load_camera(i)
-        img = dataset.load_image(i, check_camera=cam)
-        pix = cam.pixel_grid(1.0).reshape(-1, 2)
-        vals = img.reshape(-1)
-        if max_rays_per_image is not None and len(vals) > max_rays_per_image:
-            sel = np.sort(rng.choice(len(vals), size=max_rays_per_image, replace=False))
-            pix, vals = pix[sel], vals[sel]
-        bundle, _ = camera_rays(cam, norm, pix=pix)
-        keep = bundle.floor & np.isfinite(vals)
-        parts.append((i, bundle, vals, pix, keep))
-    kept_vals = np.concatenate([v[k] for _, _, v, _, k in parts])
+    parts = [_window_rays(dataset, i, norm, max_rays_per_image, rng) for i in indices]
+    parts = [(i, {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}) for i, chunks in parts if chunks]
+    kept_vals = np.concatenate([p["vals"] for _, p in parts]) if parts else np.zeros(0)
     if kept_vals.size == 0:
         raise DatasetError("no pixel of the training images sees the scene's altitude slab inside its bounds; "
                            "check the cameras, 'bounds' and 'altitude_range' in scene.json")
@@ -529,17 +555,14 @@ def dataset_rays(dataset, norm: SceneNormalization, indices, intensity_scale: fl
     sun = torch.as_tensor(norm.sun_to_normalized(np.stack([r.sun_direction for r in dataset.images])),
                           dtype=torch.float32)
 
-    def cat(fn, dtype):
-        return torch.as_tensor(np.concatenate([fn(p) for p in parts]), dtype=dtype)
+    def cat(key):
+        return torch.from_numpy(np.concatenate([p[key] for _, p in parts]))
 
     return ImageRays(
-        origins=cat(lambda p: p[1].origins[p[4]], torch.float32),
-        dirs=cat(lambda p: p[1].dirs[p[4]], torch.float32),
-        near=cat(lambda p: p[1].near[p[4]], torch.float32),
-        far=cat(lambda p: p[1].far[p[4]], torch.float32),
-        target=cat(lambda p: p[2][p[4]] / intensity_scale, torch.float32),
-        image=cat(lambda p: np.full(int(p[4].sum()), p[0]), torch.int64),
+        origins=cat("origins"), dirs=cat("dirs"), near=cat("near"), far=cat("far"),
+        target=torch.as_tensor(kept_vals / intensity_scale, dtype=torch.float32),
+        image=torch.as_tensor(np.concatenate([np.full(len(p["vals"]), i) for i, p in parts]), dtype=torch.int64),
         sun=sun,
         intensity_scale=float(intensity_scale),
-        pixels=np.concatenate([p[3][p[4]] for p in parts]),
+        pixels=np.concatenate([p["pix"] for _, p in parts]),
     )

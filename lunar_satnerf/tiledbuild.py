@@ -1,0 +1,251 @@
+"""``lunar-dem build --tile-size``: a site built as tiles on Dask and mosaicked.
+
+The stages (each timed in ``report.json``'s ``timings``):
+
+``load``
+    the dataset, the options and the output folder are checked as for an untiled build
+    (:func:`lunar_satnerf.pipeline.build`); the mosaic's grid is the site's grid at the posting
+    (``--tr``, or 3 x GSD), and every tile's product grid is a sub-grid of it;
+``tiles``
+    the tile grid (:func:`lunar_satnerf.tiles.tile_grid`); each tile seen by a training camera gets
+    a manifest in ``OUT/tile_datasets/<row>_<col>/`` and a task (:func:`lunar_satnerf.tiles.run_tile`)
+    that builds it into ``OUT/tiles/<row>_<col>/`` with the same options (budgets apply per tile);
+    the tasks run on Dask (:mod:`lunar_satnerf.distributed`). With ``resume`` the tiles whose
+    report exists are kept, the others continued from their checkpoints or built;
+``mosaic``
+    the finished tiles' DEM, albedo, shadow-free and uncertainty rasters feathered into
+    ``OUT/<product>.tif`` (:class:`dem.mosaic.Mosaic`), a hillshade of the mosaic, and in every
+    overlap of two finished neighbours the count, mean and RMS of their DEM difference
+    (``seams``, with the RMS in GSD);
+``compare``
+    the mosaic against the truth DEM where the dataset has one.
+
+A tile that raised, or whose worker died more often than allowed, is listed in
+``tiles_failed`` with its error; the mosaic is made of the others, and a rerun with ``resume``
+builds only what is missing. A tile no training camera sees is listed as ``skipped``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from cameras.files import json_ready
+
+from .errors import ConfigError, SatNerfError
+from .tiles import TILE_DATASETS_DIR, TILES_DIR, TileJob, tile_grid, tile_manifest
+
+__all__ = ["build_tiled", "MOSAIC_PRODUCTS"]
+
+log = logging.getLogger("lunar_satnerf.tiledbuild")
+
+#: the tile products blended into the mosaic (the hillshade is recomputed from the mosaic DEM)
+MOSAIC_PRODUCTS = ("dem", "albedo", "shadowfree", "uncertainty")
+
+
+def _mosaic_grid(ds, opts):
+    from dem import MapGrid
+
+    posting = opts.posting_m if opts.posting_m is not None else MapGrid.posting_from_gsd(ds.gsd_m)
+    lon, lat, _ = ds.site
+    return MapGrid.for_site(lon, lat, ds.local_bounds(), float(posting), body=ds.body, crs=opts.t_srs), float(posting)
+
+
+def _open_out(plan):
+    """The output folder, emptied where it replaces an earlier build, locked and marked incomplete."""
+    from .outputs import OutputLock, write_marker
+
+    out = plan.path
+    if plan.state == "replace":  # check_out found only our products there
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=plan.state in ("empty", "resume"))
+    lock = OutputLock(out).acquire()
+    write_marker(out, "build", [TILES_DIR, TILE_DATASETS_DIR], complete=False)
+    return lock
+
+
+def _jobs(ds, out: Path, opts, tiles) -> tuple[list, list]:
+    """The tile tasks, and the record of every tile (skipped ones with why)."""
+    from .dataset import write_manifest
+
+    tile_opts = {k: v for k, v in asdict(opts).items() if k not in ("resume", "overwrite", "progress")}
+    jobs, records = [], []
+    for tile in tile_grid(ds.local_bounds(), float(tiles.size_m), float(tiles.overlap_m)):
+        manifest, info = tile_manifest(ds, tile)
+        rec = {"name": tile.name, "row": tile.row, "col": tile.col, "core": list(tile.core),
+               "bounds": list(tile.bounds), **info}
+        records.append(rec)
+        if manifest is None:
+            rec.update(status="skipped", reason="no training camera sees this tile")
+            log.warning("tile %s: no training camera sees it; skipped", tile.name)
+            continue
+        folder = out / TILE_DATASETS_DIR / tile.name
+        folder.mkdir(parents=True, exist_ok=True)
+        write_manifest(folder, manifest)
+        if opts.resume and (out / TILES_DIR / tile.name / "report.json").is_file():
+            rec.update(status="kept", **_kept(out / TILES_DIR / tile.name / "report.json"))
+            continue
+        jobs.append(TileJob(tile.name, str(folder), str(out / TILES_DIR / tile.name), tile_opts, opts.resume))
+    return jobs, records
+
+
+def _kept(report_path: Path) -> dict:
+    """What the record of a tile finished by an earlier run says (from its report)."""
+    report = json.loads(report_path.read_text())
+    return {"iters": report.get("training", {}).get("iters"), "truth": report.get("truth"),
+            "timings": report.get("timings")}
+
+
+def _seams(done: dict, grid_of, heights_of, gsd: float) -> list:
+    from dem.mosaic import seam_stats
+
+    names = sorted(done)
+    seams = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            ra, ca = done[a]["row"], done[a]["col"]
+            rb, cb = done[b]["row"], done[b]["col"]
+            if max(abs(ra - rb), abs(ca - cb)) != 1:
+                continue
+            s = seam_stats(heights_of[a], grid_of[a], heights_of[b], grid_of[b])
+            if s["n"]:
+                seams.append({"tiles": [a, b], **s, "rms_gsd": s["rms"] / gsd})
+    return seams
+
+
+def _mosaic(out: Path, stage: Path, done: dict, grid, gsd: float, tags: dict) -> tuple[dict, list, object]:
+    """Feather the finished tiles' products into ``stage``; the products written, the seams, the DEM."""
+    from dem import DEM, hillshade, read_raster, write_dem, write_raster
+    from dem.mosaic import Mosaic
+
+    from .pipeline import PRODUCTS
+
+    written, dem_heights, dem_grids = {}, {}, {}
+    for product in MOSAIC_PRODUCTS:
+        fname, units = PRODUCTS[product]
+        paths = {n: out / TILES_DIR / n / fname for n in done}
+        if not all(p.is_file() for p in paths.values()):
+            continue
+        m = Mosaic(grid)
+        for n, p in paths.items():
+            values, sub, _ = read_raster(p)
+            m.add(values, sub)
+            if product == "dem":
+                dem_heights[n], dem_grids[n] = values, sub
+        values = m.values()
+        if product == "dem":
+            mosaic_dem = DEM(values, grid)
+            write_dem(mosaic_dem, stage / fname, tags=tags)
+        else:
+            write_raster(stage / fname, values.astype(np.float32), grid, kind=product, units=units, tags=tags)
+        written[product] = fname
+    write_raster(stage / PRODUCTS["hillshade"][0], np.asarray(hillshade(mosaic_dem), dtype=np.float32), grid,
+                 kind="hillshade", units="1", tags=tags)
+    written["hillshade"] = PRODUCTS["hillshade"][0]
+    return written, _seams(done, dem_grids, dem_heights, gsd), mosaic_dem
+
+
+def _run(jobs: list, tiles, client) -> dict:
+    from .distributed import open_client, run_tasks
+    from .tiles import run_tile
+
+    if not jobs:
+        return {}
+    with open_client(tiles, len(jobs), client) as c:
+        return run_tasks(c, run_tile, jobs, retries=0, threads=int(tiles.threads_per_worker))
+
+
+def _finish(out: Path, ds, opts, tiles, records: list, results: dict, grid, posting: float, timings: dict) -> dict:
+    """Mosaic, compare and write ``report.json``; the report."""
+    from . import __version__
+    from .outputs import make_staging, write_marker
+    from .pipeline import _publish_files
+
+    by_name = {r["name"]: r for r in records}
+    for name, (status, value) in results.items():
+        if status == "done":
+            by_name[name].update(status=value["status"], seconds=value["seconds"], iters=value["iters"],
+                                 truth=value["truth"], timings=value.get("timings"))
+        else:
+            by_name[name].update(status="failed", error=value)
+    done = {r["name"]: r for r in records if r.get("status") in ("done", "kept")}
+    failed = [{"name": r["name"], "error": r["error"]} for r in records if r.get("status") == "failed"]
+    if not done:
+        why = "; ".join(f"{f['name']}: {f['error']}" for f in failed) or "no training camera sees any tile"
+        raise SatNerfError(f"no tile was built ({why}); nothing was mosaicked: fix the cause and rerun with --resume")
+    stage = make_staging(out, "build", inside=True)
+    try:
+        t = time.perf_counter()
+        tags = {"MODEL": opts.model or "", "TILES": [r["name"] for r in done.values()]}
+        written, seams, mosaic_dem = _mosaic(out, stage, done, grid, ds.gsd_m, tags)
+        timings["mosaic"] = time.perf_counter() - t
+        t = time.perf_counter()
+        truth = None
+        if "dem" in ds.truth:
+            from .scoring import TruthScorer
+
+            truth = TruthScorer(ds).score(mosaic_dem)
+        timings["compare"] = time.perf_counter() - t
+        timings["total"] = sum(v for k, v in timings.items() if k != "total")
+        report = json_ready({
+            "software": {"name": "lunar-satnerf", "version": __version__},
+            "dataset": str(ds.root),
+            "options": {k: v for k, v in asdict(opts).items() if k != "progress"},
+            "tiles": {"size_m": tiles.size_m, "overlap_m": tiles.overlap_m, "scheduler": tiles.scheduler,
+                      "workers": tiles.workers, "threads_per_worker": tiles.threads_per_worker, "items": records},
+            "tiles_failed": failed,
+            "seams": seams,
+            "seam_rms_max_gsd": max((s["rms_gsd"] for s in seams), default=None),
+            "grid": grid.to_dict(), "posting_m": posting,
+            "products": written, "timings": timings,
+            **({"truth": truth} if truth is not None else {}),
+        })
+        (stage / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        names = sorted(p.name for p in stage.iterdir() if not p.name.startswith("."))
+        _publish_files(stage, out)
+    finally:
+        if stage.exists():
+            shutil.rmtree(stage, ignore_errors=True)
+    write_marker(out, "build", [*names, TILES_DIR, TILE_DATASETS_DIR], complete=True)
+    return report
+
+
+def build_tiled(dataset_dir, out_dir, opts, tiles, client=None) -> dict:
+    """Build the dataset as tiles (module docstring); the report (also ``OUT/report.json``).
+
+    ``opts`` is a :class:`~lunar_satnerf.pipeline.BuildOptions`, ``tiles`` a
+    :class:`~lunar_satnerf.tiles.TileOptions`, ``client`` a :class:`distributed.Client` to use
+    (None: ``tiles.scheduler``'s, or an embedded cluster's).
+    """
+    from .dataset import load_dataset
+    from .outputs import check_out
+    from .pipeline import MIN_GRID_SIDE, _check_inputs, _check_options, _dataset_inputs
+
+    t0 = time.perf_counter()
+    _check_options(opts)
+    tiles.check()
+    ds = load_dataset(Path(dataset_dir).resolve(), allow_outside_paths=opts.allow_outside_paths)
+    plan = check_out(out_dir, subcommand="build", overwrite=opts.overwrite, resume=opts.resume,
+                     inputs=_dataset_inputs(ds))
+    _check_inputs(ds, opts)
+    grid, posting = _mosaic_grid(ds, opts)
+    if tiles.size_m < MIN_GRID_SIDE * posting:
+        raise ConfigError(f"--tile-size {tiles.size_m:g} m holds fewer than {MIN_GRID_SIDE} cells of the {posting:g} m "
+                          f"posting; give a --tile-size of at least {MIN_GRID_SIDE * posting:g} m (or a finer --tr)")
+    timings = {"load": time.perf_counter() - t0}
+    lock = _open_out(plan)
+    try:
+        t = time.perf_counter()
+        jobs, records = _jobs(ds, plan.path, opts, tiles)
+        results = _run(jobs, tiles, client)
+        timings["tiles"] = time.perf_counter() - t
+        return _finish(plan.path, ds, opts, tiles, records, results, grid, posting, timings)
+    finally:
+        lock.release()
+

@@ -57,7 +57,7 @@ class TileOptions:
     #: seconds to wait for ``scheduler`` to answer
     connect_timeout_s: float = 5.0
     #: times a tile is started again after its worker died under it
-    retries: int = 1
+    retries: int = 3
 
     def check(self) -> None:
         """Raise :class:`ConfigError` for a value out of range."""

@@ -57,6 +57,9 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                         "anchors, the other models' depth supervision ('' for none; default both)")
     p.add_argument("--tr", type=float, default=None, metavar="METRES", help="DEM posting (default 3 x GSD)")
     p.add_argument("--t-srs", default=None, metavar="CRS", help="products' CRS, e.g. IAU_2015:30135")
+    p.add_argument("--memory-gb", type=float, default=None, metavar="GIB",
+                   help="memory budget of the training rays (default a quarter of the machine's); beyond it "
+                        "rays are cast per batch from pixel indices")
     t = p.add_argument_group("tiles on Dask (a site built as overlapping tiles, mosaicked)")
     t.add_argument("--tile-size", type=float, default=None, metavar="METRES",
                    help="build the site as square tiles of this side; each trains on the rays that see it "
@@ -82,7 +85,7 @@ def run(args) -> int:
                    iters=args.iters, bundle_adjust=args.bundle_adjust, resume=args.resume,
                    overwrite=args.overwrite, seed=args.seed, anchors=anchors, posting_m=args.tr,
                    t_srs=args.t_srs, progress=progress_enabled(args), checkpoint_seconds=args.checkpoint_interval,
-                   allow_outside_paths=args.allow_outside_paths, tiles=tiles)
+                   allow_outside_paths=args.allow_outside_paths, memory_gb=args.memory_gb, tiles=tiles)
     emit(args, report, summary(report) if tiles is None else tiled_summary(report))
     return 1 if report.get("tiles_failed") else 0
 

@@ -122,6 +122,9 @@ class BuildOptions:
     allow_outside_paths: bool = False
     #: longest wall time between two training checkpoints, seconds
     checkpoint_seconds: float = CHECKPOINT_SECONDS
+    #: memory budget of the training rays, GiB (``--memory-gb``; None: a quarter of the machine's):
+    #: beyond it rays are cast per batch from pixel indices (:mod:`lunar_satnerf.pixelsource`)
+    memory_gb: float | None = None
     #: extra field configuration, e.g. ``{"batch_rays": 2048}`` (``lunar_satnerf.config``)
     overrides: dict = field(default_factory=dict)
 
@@ -272,6 +275,9 @@ def _check_options(opts: BuildOptions) -> None:
         raise ConfigError(f"--max-seconds must be a positive number of seconds, got {opts.max_seconds!r}")
     if opts.iters is not None and (isinstance(opts.iters, bool) or int(opts.iters) != opts.iters or opts.iters < 1):
         raise ConfigError(f"--iters must be a positive integer, got {opts.iters!r}")
+    if opts.memory_gb is not None and (isinstance(opts.memory_gb, bool) or not isinstance(opts.memory_gb, (int, float))
+                                       or not (math.isfinite(opts.memory_gb) and opts.memory_gb > 0)):
+        raise ConfigError(f"--memory-gb must be a positive number of GiB, got {opts.memory_gb!r}")
     if not (isinstance(opts.checkpoint_seconds, (int, float)) and opts.checkpoint_seconds > 0):
         raise ConfigError(f"--checkpoint-interval must be a positive number of seconds, got {opts.checkpoint_seconds!r}")
 
@@ -615,7 +621,7 @@ def _train(work_dir: Path, dirs: _BuildDirs, opts: BuildOptions, fingerprint: st
         work_dir, model, max_seconds=opts.max_seconds, iters=opts.iters, seed=int(opts.seed),
         quality=opts.quality, anchors=opts.anchors, progress=progress, checkpoint=ckpt,
         resume=ckpt if opts.resume else None, callback=None if progress else _TrainingLog(),
-        checkpoint_seconds=opts.checkpoint_seconds, fingerprint=fingerprint,
+        checkpoint_seconds=opts.checkpoint_seconds, fingerprint=fingerprint, memory_gb=opts.memory_gb,
         **({} if opts.resume else dict(opts.overrides)))
 
 

@@ -596,15 +596,17 @@ def _config(model, quality, seed, iters, state, overrides) -> FieldConfig:
     return cfg.with_changes(iters=int(iters)) if iters is not None else cfg
 
 
-def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint) -> tuple:
-    """The field to train (new, or from ``state``), its optimiser, generator and training rays."""
-    from .rays import SceneNormalization, dataset_rays
+def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint, memory_gb=None) -> tuple:
+    """The field to train (new, or from ``state``), its optimiser, generator and training rays
+    (stored, or cast per batch where they would not fit ``memory_gb``: :mod:`lunar_satnerf.pixelsource`)."""
+    from .pixelsource import WindowedRays, choose_rays
+    from .rays import SceneNormalization
     from .sampling import OccupancyGrid
 
     norm = SceneNormalization.from_dataset(ds)
     train_idx = ds.split_indices("train")
-    rays = dataset_rays(ds, norm, train_idx, max_rays_per_image=cfg.train.max_rays_per_image or None,
-                        seed=cfg.seed)
+    rays = choose_rays(ds, norm, train_idx, memory_gb, cfg.train.max_rays_per_image or None, cfg.seed)
+    windowed = isinstance(rays, WindowedRays)
     scene = SceneInfo(normalization=norm, n_images=len(ds.images), sun=rays.sun,
                       effects=tuple(ds.effects) if "effects" in ds.manifest else None,
                       reflectance=ds.reflectance, image_names=tuple(r.name for r in ds.images),
@@ -621,7 +623,8 @@ def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint) -> tuple:
         occ = None
         if net.uses_occupancy():
             lo, hi = scene.box
-            step = float(torch.mean(rays.far - rays.near)) / cfg.sampling.n_coarse
+            seg = rays.mean_segment() if windowed else float(torch.mean(rays.far - rays.near))
+            step = seg / cfg.sampling.n_coarse
             occ = OccupancyGrid(lo, hi, cfg.sampling.occupancy_resolution, cfg.sampling.occupancy_threshold,
                                 max(step, 1e-9)).to(dev)
         field_ = TrainedField(net, cfg, scene, dataset_dir=dataset_dir, occupancy=occ)
@@ -635,6 +638,8 @@ def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint) -> tuple:
     if state is not None:
         opt.load_state_dict(state["optimizer"])
         gen.set_state(state["rng"])
+    if windowed:
+        return field_, opt, gen, {"source": rays}
     data = {k: getattr(rays, k).to(dev) for k in ("origins", "dirs", "near", "far", "target", "image")}
     data["suns"] = rays.sun.to(dev)
     return field_, opt, gen, data
@@ -649,11 +654,16 @@ def _step(run: _Run) -> None:
     run.lr = learning_rate(cfg, run.step, prog)
     for g in run.opt.param_groups:
         g["lr"] = run.lr * g.get("lr_scale", 1.0)
-    idx = torch.randint(0, data["target"].shape[0], (cfg.train.batch_rays,), generator=gen, device=gen.device)
-    img = data["image"][idx]
-    batch = RayBatch(data["origins"][idx], data["dirs"][idx], data["near"][idx], data["far"][idx],
-                     data["suns"][img], img)
-    target = data["target"][idx]
+    source = data.get("source")
+    n = len(source) if source is not None else data["target"].shape[0]
+    idx = torch.randint(0, n, (cfg.train.batch_rays,), generator=gen, device=gen.device)
+    if source is not None:  # rays cast from the entries' pixels (lunar_satnerf.pixelsource)
+        batch, target = source.batch(idx)
+    else:
+        img = data["image"][idx]
+        batch = RayBatch(data["origins"][idx], data["dirs"][idx], data["near"][idx], data["far"][idx],
+                         data["suns"][img], img)
+        target = data["target"][idx]
     result = net.render_rays(batch, cfg.sampling, train=True, generator=gen, occupancy=occ)
     loss, terms = net.photometric_loss(result, target)
     ctx = LossContext(step=run.step, total=run.total_iters or 0, rays=batch, result=result, target=target,
@@ -744,7 +754,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
                 iters: int | None = None, seed: int = 0, quality: str | None = None, anchors=None,
                 progress: bool | None = None, callback: Callable | None = None, checkpoint=None, resume=None,
                 device=None, checkpoint_seconds: float = CHECKPOINT_SECONDS, fingerprint: str | None = None,
-                **overrides) -> TrainedField:
+                memory_gb: float | None = None, **overrides) -> TrainedField:
     """Train a field on the dataset directory ``dataset_dir``.
 
     Parameters
@@ -788,6 +798,10 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
     fingerprint:
         What the checkpoint records as the dataset's identity (default: :func:`dataset_fingerprint`
         of ``dataset_dir``; ``build`` passes its input dataset's when it trains on an adjusted copy).
+    memory_gb:
+        Budget of the training rays, GiB (None: a quarter of the machine's memory): within it every
+        ray is cast once and stored; beyond it only the pixel values are kept and each batch's rays
+        are cast from its pixels (:mod:`lunar_satnerf.pixelsource`).
     **overrides:
         Flat configuration changes (:func:`lunar_satnerf.config.make_config`), e.g.
         ``kind="hash"``, ``hidden=64``, ``batch_rays=2048``, ``shading="lunar-lambert"``.
@@ -827,7 +841,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
                               f"{tuple(state['config']['options'].get('anchors', ()))!r}, not {anchors!r}; drop "
                               "--anchors to continue it, or build without --resume")
     cfg = _config(model, quality, seed, iters, state, overrides)
-    field_, opt, gen, data = _setup(ds, dataset_dir, cfg, state, dev, fingerprint)
+    field_, opt, gen, data = _setup(ds, dataset_dir, cfg, state, dev, fingerprint, memory_gb)
     resumed = state is not None
     total_iters = cfg.train.iters if (iters is not None or max_seconds is None or resumed) else None
     run = _Run(field_, opt, gen, data, total_iters, max_seconds, checkpoint=None if checkpoint is None else

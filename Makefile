@@ -17,8 +17,8 @@ $(STAMP): setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet torch==2.13.0
-	# poses: pycolmap, so the COLMAP tests run instead of skipping
-	$(PY) -m pip install --quiet -e '.[test,poses]'
+	# poses: pycolmap, so the COLMAP tests run instead of skipping; dask: the tiled-build tests
+	$(PY) -m pip install --quiet -e '.[test,poses,dask]'
 	# rpcm is a reference in the RPC tests only; its srtm4 dependency needs C headers, so no deps
 	$(PY) -m pip install --quiet --no-deps rpcm==1.4.10 geojson==3.3.0
 	touch $(STAMP)

@@ -58,7 +58,7 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     p.add_argument("--tr", type=float, default=None, metavar="METRES", help="DEM posting (default 3 x GSD)")
     p.add_argument("--t-srs", default=None, metavar="CRS", help="products' CRS, e.g. IAU_2015:30135")
     p.add_argument("--memory-gb", type=float, default=None, metavar="GIB",
-                   help="memory budget of the training rays (default a quarter of the machine's); beyond it "
+                   help="memory budget of the training rays (default a quarter of the machine's, at most 1 GiB); beyond it "
                         "rays are cast per batch from pixel indices")
     t = p.add_argument_group("tiles on Dask (a site built as overlapping tiles, mosaicked)")
     t.add_argument("--tile-size", type=float, default=None, metavar="METRES",

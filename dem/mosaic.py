@@ -1,12 +1,12 @@
-"""Mosaics of rasters on aligned sub-grids: feathered (distance-weighted) blending and seam statistics.
+r"""Mosaics of rasters on aligned sub-grids: feathered (distance-weighted) blending and seam statistics.
 
 The tiles of a tiled build are rasters on sub-grids of one map grid: the same CRS and cell size,
 origins a whole number of cells apart (:meth:`dem.MapGrid.for_site` snaps every box of a site
 outward to multiples of the posting, so this holds by construction). A mosaic cell is the
 weighted mean of the tiles' valid values there,
 
-.. math:: z = \\frac{\\sum_t w_t z_t}{\\sum_t w_t}, \\qquad
-          w_t(i, j) = \\min(i + 1,\\; R_t - i,\\; j + 1,\\; C_t - j)
+.. math:: z = \frac{\sum_t w_t z_t}{\sum_t w_t}, \qquad
+          w_t(i, j) = \min(i + 1,\; R_t - i,\; j + 1,\; C_t - j)
 
 with ``w_t`` the distance (in cells, counted from 1) of the cell to the nearest edge of tile
 ``t``'s ``R_t x C_t`` raster, and ``w_t = 0`` where tile ``t`` has no value (NaN). In an overlap
@@ -15,7 +15,14 @@ tiles are; a hole (NaN) in one tile is filled by its neighbour's value; a cell o
 overlap takes its one tile's value exactly.
 
 :func:`seam_stats` compares two tiles where they overlap: count, mean and RMS of their difference
-over the cells valid in both.
+over the cells valid in both. :func:`solve_offsets` removes the tiles' datum differences jointly:
+the vertical offsets ``o_t`` minimising
+
+.. math:: \sum_{(a, b)} n_{ab} \left(\bar d_{ab} + o_a - o_b\right)^2
+
+over the seams (``d_ab`` the mean of ``z_a - z_b`` over the ``n_ab`` shared cells), the
+minimum-norm solution (:func:`numpy.linalg.lstsq`), so the offsets of each connected group of
+tiles sum to zero and the group's mean datum, set by the absolute anchors, is kept.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import numpy as np
 
 from .errors import DEMError
 
-__all__ = ["feather_weights", "offset_in", "Mosaic", "seam_stats", "ALIGN_TOL_CELLS"]
+__all__ = ["feather_weights", "offset_in", "Mosaic", "seam_stats", "solve_offsets", "ALIGN_TOL_CELLS"]
 
 #: how far (fraction of a cell) a sub-grid's origin may be from a whole number of cells
 ALIGN_TOL_CELLS = 1e-6
@@ -113,3 +120,28 @@ def seam_stats(a, grid_a, b, grid_b) -> dict:
     if d.size == 0:
         return {"n": 0, "mean": None, "rms": None}
     return {"n": int(d.size), "mean": float(d.mean()), "rms": float(np.sqrt(np.mean(d * d)))}
+
+
+def solve_offsets(names, seams) -> dict:
+    """``{name: offset (m)}`` to add to each tile's heights (module docstring); ``seams`` are dicts
+    with ``tiles`` ``[a, b]``, ``n`` and ``mean`` (of ``z_a - z_b``).
+
+    >>> off = solve_offsets(["a", "b"], [{"tiles": ["a", "b"], "n": 4, "mean": 2.0}])
+    >>> round(off["a"], 12), round(off["b"], 12)
+    (-1.0, 1.0)
+    """
+    names = list(names)
+    col = {n: i for i, n in enumerate(names)}
+    rows, rhs = [], []
+    for s in seams:
+        if not s.get("n"):
+            continue
+        w = math.sqrt(float(s["n"]))
+        r = np.zeros(len(names))
+        r[col[s["tiles"][0]]], r[col[s["tiles"][1]]] = w, -w
+        rows.append(r)
+        rhs.append(-w * float(s["mean"]))
+    if not rows:
+        return {n: 0.0 for n in names}
+    o = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
+    return {n: float(o[col[n]]) for n in names}

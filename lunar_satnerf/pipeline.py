@@ -122,7 +122,7 @@ class BuildOptions:
     allow_outside_paths: bool = False
     #: longest wall time between two training checkpoints, seconds
     checkpoint_seconds: float = CHECKPOINT_SECONDS
-    #: memory budget of the training rays, GiB (``--memory-gb``; None: a quarter of the machine's):
+    #: memory budget of the training rays, GiB (``--memory-gb``; None: a quarter of the machine's, at most 1 GiB):
     #: beyond it rays are cast per batch from pixel indices (:mod:`lunar_satnerf.pixelsource`)
     memory_gb: float | None = None
     #: extra field configuration, e.g. ``{"batch_rays": 2048}`` (``lunar_satnerf.config``)

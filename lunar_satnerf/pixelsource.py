@@ -39,16 +39,19 @@ __all__ = ["WindowedRays", "choose_rays", "default_memory_gb", "footprint_area",
 STORED_RAY_BYTES = 64
 #: bytes of a cached pixel value (float32)
 VALUE_BYTES = 4
-#: the share of the machine's memory the default budget takes
+#: the share of the machine's memory the default budget takes, and the most it takes (GiB): 1 GiB
+#: stores the rays of about 4 views of 2048 x 2048 px; larger images cast rays per batch
 DEFAULT_MEMORY_SHARE = 0.25
+DEFAULT_MEMORY_MAX_GB = 1.0
 
 
 def default_memory_gb() -> float:
-    """A quarter of the machine's physical memory, GiB (8 where it cannot be read)."""
+    """A quarter of the machine's physical memory, at most :data:`DEFAULT_MEMORY_MAX_GB`, GiB."""
     try:
-        return DEFAULT_MEMORY_SHARE * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 ** 30
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2 ** 30
     except (ValueError, OSError, AttributeError):
-        return 8.0
+        total = 4.0 * DEFAULT_MEMORY_MAX_GB
+    return min(DEFAULT_MEMORY_MAX_GB, DEFAULT_MEMORY_SHARE * total)
 
 
 def _windows(dataset, norm, indices) -> list:

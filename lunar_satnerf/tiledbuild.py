@@ -13,10 +13,12 @@ The stages (each timed in ``report.json``'s ``timings``):
     the tasks run on Dask (:mod:`lunar_satnerf.distributed`). With ``resume`` the tiles whose
     report exists are kept, the others continued from their checkpoints or built;
 ``mosaic``
-    the finished tiles' DEM, albedo, shadow-free and uncertainty rasters feathered into
-    ``OUT/<product>.tif`` (:class:`dem.mosaic.Mosaic`), a hillshade of the mosaic, and in every
-    overlap of two finished neighbours the count, mean and RMS of their DEM difference
-    (``seams``, with the RMS in GSD);
+    in every overlap of two finished neighbours the count, mean and RMS of their DEM difference
+    (``seams_unaligned``); the tiles' vertical offsets solved jointly from those means
+    (:func:`dem.mosaic.solve_offsets`: datum differences the shared anchors left, zero on average,
+    ``offset_m`` of each tile) and added to their DEMs; the seams again (``seams``, RMS also in
+    GSD); then the tiles' DEM, albedo, shadow-free and uncertainty rasters feathered into
+    ``OUT/<product>.tif`` (:class:`dem.mosaic.Mosaic`) and a hillshade of the mosaic DEM;
 ``compare``
     the mosaic against the truth DEM where the dataset has one.
 
@@ -119,36 +121,47 @@ def _seams(done: dict, grid_of, heights_of, gsd: float) -> list:
     return seams
 
 
-def _mosaic(out: Path, stage: Path, done: dict, grid, gsd: float, tags: dict) -> tuple[dict, list, object]:
-    """Feather the finished tiles' products into ``stage``; the products written, the seams, the DEM."""
-    from dem import DEM, hillshade, read_raster, write_dem, write_raster
-    from dem.mosaic import Mosaic
+def _read_tiles(out: Path, done: dict, fname: str) -> dict:
+    from dem import read_raster
+
+    paths = {n: out / TILES_DIR / n / fname for n in done}
+    if not all(p.is_file() for p in paths.values()):
+        return {}
+    return {n: read_raster(p)[:2] for n, p in paths.items()}
+
+
+def _mosaic(out: Path, stage: Path, done: dict, grid, gsd: float, tags: dict) -> tuple[dict, dict, object]:
+    """Feather the finished tiles' products into ``stage``: the products written, the seams before
+    and after the tiles' joint vertical alignment and the offsets, the mosaic DEM."""
+    from dem import DEM, hillshade, write_dem, write_raster
+    from dem.mosaic import Mosaic, solve_offsets
 
     from .pipeline import PRODUCTS
 
-    written, dem_heights, dem_grids = {}, {}, {}
+    dems = _read_tiles(out, done, PRODUCTS["dem"][0])
+    raw = _seams(done, {n: g for n, (_, g) in dems.items()}, {n: v for n, (v, _) in dems.items()}, gsd)
+    offsets = solve_offsets(sorted(done), raw)
+    dems = {n: (v + offsets[n], g) for n, (v, g) in dems.items()}
+    seams = _seams(done, {n: g for n, (_, g) in dems.items()}, {n: v for n, (v, _) in dems.items()}, gsd)
+    written = {}
     for product in MOSAIC_PRODUCTS:
         fname, units = PRODUCTS[product]
-        paths = {n: out / TILES_DIR / n / fname for n in done}
-        if not all(p.is_file() for p in paths.values()):
+        tiles = dems if product == "dem" else _read_tiles(out, done, fname)
+        if not tiles:
             continue
         m = Mosaic(grid)
-        for n, p in paths.items():
-            values, sub, _ = read_raster(p)
+        for values, sub in tiles.values():
             m.add(values, sub)
-            if product == "dem":
-                dem_heights[n], dem_grids[n] = values, sub
-        values = m.values()
         if product == "dem":
-            mosaic_dem = DEM(values, grid)
+            mosaic_dem = DEM(m.values(), grid)
             write_dem(mosaic_dem, stage / fname, tags=tags)
         else:
-            write_raster(stage / fname, values.astype(np.float32), grid, kind=product, units=units, tags=tags)
+            write_raster(stage / fname, m.values().astype(np.float32), grid, kind=product, units=units, tags=tags)
         written[product] = fname
     write_raster(stage / PRODUCTS["hillshade"][0], np.asarray(hillshade(mosaic_dem), dtype=np.float32), grid,
                  kind="hillshade", units="1", tags=tags)
     written["hillshade"] = PRODUCTS["hillshade"][0]
-    return written, _seams(done, dem_grids, dem_heights, gsd), mosaic_dem
+    return written, {"seams": seams, "seams_unaligned": raw, "tile_offsets_m": offsets}, mosaic_dem
 
 
 def _run(jobs: list, tiles, client) -> dict:
@@ -184,6 +197,9 @@ def _finish(out: Path, ds, opts, tiles, records: list, results: dict, grid, post
         t = time.perf_counter()
         tags = {"MODEL": opts.model or "", "TILES": [r["name"] for r in done.values()]}
         written, seams, mosaic_dem = _mosaic(out, stage, done, grid, ds.gsd_m, tags)
+        for r in records:
+            if r["name"] in seams["tile_offsets_m"]:
+                r["offset_m"] = seams["tile_offsets_m"][r["name"]]
         timings["mosaic"] = time.perf_counter() - t
         t = time.perf_counter()
         truth = None
@@ -200,8 +216,9 @@ def _finish(out: Path, ds, opts, tiles, records: list, results: dict, grid, post
             "tiles": {"size_m": tiles.size_m, "overlap_m": tiles.overlap_m, "scheduler": tiles.scheduler,
                       "workers": tiles.workers, "threads_per_worker": tiles.threads_per_worker, "items": records},
             "tiles_failed": failed,
-            "seams": seams,
-            "seam_rms_max_gsd": max((s["rms_gsd"] for s in seams), default=None),
+            "seams": seams["seams"],
+            "seams_unaligned": seams["seams_unaligned"],
+            "seam_rms_max_gsd": max((s["rms_gsd"] for s in seams["seams"]), default=None),
             "grid": grid.to_dict(), "posting_m": posting,
             "products": written, "timings": timings,
             **({"truth": truth} if truth is not None else {}),

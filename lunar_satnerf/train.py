@@ -799,7 +799,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
         What the checkpoint records as the dataset's identity (default: :func:`dataset_fingerprint`
         of ``dataset_dir``; ``build`` passes its input dataset's when it trains on an adjusted copy).
     memory_gb:
-        Budget of the training rays, GiB (None: a quarter of the machine's memory): within it every
+        Budget of the training rays, GiB (None: a quarter of the machine's memory, at most 1 GiB): within it every
         ray is cast once and stored; beyond it only the pixel values are kept and each batch's rays
         are cast from its pixels (:mod:`lunar_satnerf.pixelsource`).
     **overrides:

@@ -69,12 +69,16 @@ def test_tiled_build_writes_tiles_mosaic_and_seams(tiled):
     assert all(s["n"] > 0 and np.isfinite(s["rms"]) and s["rms_gsd"] == pytest.approx(s["rms"] / 0.2395833, rel=1e-3)
                for s in report["seams"])
     assert report["truth"]["n"] > 0 and report["tiles_failed"] == []
-    # outside the overlaps the mosaic is its one tile exactly
+    # outside the overlaps the mosaic is its one tile exactly, moved by the tile's solved offset
+    offsets = {t["name"]: t["offset_m"] for t in report["tiles"]["items"]}
+    assert sum(offsets.values()) == pytest.approx(0.0, abs=1e-9)
+    assert {tuple(s["tiles"]) for s in report["seams_unaligned"]} == set(pairs)
     mosaic = read_dem(tiled / "dem.tif")
     tile = read_dem(tiled / "tiles" / "0_0" / "dem.tif")
     assert mosaic.grid.transform.c == tile.grid.transform.c and mosaic.grid.transform.f == tile.grid.transform.f
-    core = np.asarray(tile.heights)[:6, :6]
-    assert np.all(np.isfinite(core)) and np.array_equal(np.asarray(mosaic.heights)[:6, :6], core)
+    core = np.asarray(tile.heights, np.float64)[:6, :6]
+    assert np.all(np.isfinite(core))
+    np.testing.assert_allclose(np.asarray(mosaic.heights, np.float64)[:6, :6], core + offsets["0_0"], rtol=0, atol=1e-5)
 
 
 def test_resume_keeps_finished_tiles_and_a_failed_tile_is_reported(tiled, tmp_path, capsys):

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,10 +12,11 @@ import pytest
 import torch
 
 from lunar_satnerf.dataset import load_dataset
-from lunar_satnerf.imageio import read_image, write_image
+from lunar_satnerf.imageio import read_image
 from lunar_satnerf.imagesource import WindowedImage, footprint_window
 from lunar_satnerf.pixelsource import WindowedRays, choose_rays
 from lunar_satnerf.rays import SceneNormalization, dataset_rays
+from lunar_satnerf.scene.upscale import upscale_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -27,24 +26,6 @@ def small(tmp_path_factory):
     from lunar_satnerf.scene import simulate
 
     return simulate("small", tmp_path_factory.mktemp("px") / "ds", views=3, size=24, seed=3, output__quicklook=False)
-
-
-def upscaled(src: Path, dst: Path, factor: int) -> Path:
-    """``src`` with every image ``factor`` times larger (each pixel repeated) and its pinhole camera
-    scaled to match: the same scene seen through ``factor**2`` times more pixels."""
-    shutil.copytree(src, dst)
-    m = json.loads((dst / "scene.json").read_text())
-    for entry in m["images"]:
-        img = read_image(dst / entry["image"])
-        write_image(dst / entry["image"], np.repeat(np.repeat(img, factor, 0), factor, 1))
-        cam = json.loads((dst / entry["camera"]).read_text())
-        cam["width"], cam["height"] = cam["width"] * factor, cam["height"] * factor
-        cam["K"] = [[v * factor for v in cam["K"][0]], [v * factor for v in cam["K"][1]], cam["K"][2]]
-        (dst / entry["camera"]).write_text(json.dumps(cam))
-        entry.pop("shadow_mask", None)
-    m.get("truth", {}).pop("shadow_masks", None)
-    (dst / "scene.json").write_text(json.dumps(m))
-    return dst
 
 
 def test_windowed_read_matches_whole_read(small):
@@ -129,8 +110,8 @@ def test_build_memory_does_not_scale_with_image_area(small, tmp_path):
     """3 views of 192 px and of 960 px (25 x the pixels): with a 20 MB ray budget the peak RSS
     grows by far less than the 170 MB the larger images' stored rays take; without the budget
     (stored rays) it does grow by that much, so the check can fail."""
-    lo = upscaled(small, tmp_path / "lo", 8)
-    hi = upscaled(small, tmp_path / "hi", 40)
+    lo = upscale_dataset(small, tmp_path / "lo", 8, scale_gsd=False)
+    hi = upscale_dataset(small, tmp_path / "hi", 40, scale_gsd=False)
     budget = 0.02
     rss_lo = _peak_rss_mb(lo, tmp_path / "b_lo", budget)
     rss_hi = _peak_rss_mb(hi, tmp_path / "b_hi", budget)

@@ -10,7 +10,7 @@ import pytest
 from affine import Affine
 
 from dem import DEMError, MapGrid
-from dem.mosaic import Mosaic, feather_weights, offset_in, seam_stats
+from dem.mosaic import Mosaic, feather_weights, offset_in, seam_stats, solve_offsets
 from lunar_satnerf.errors import ConfigError
 from lunar_satnerf.tiles import TileOptions, tile_grid, tile_manifest
 
@@ -141,3 +141,16 @@ def test_tile_seen_by_one_camera_builds(shifted_ds, tmp_path):
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert [s["name"] for s in report["images"]] == ["view_000"]
     assert (tmp_path / "out" / "dem.tif").is_file()
+
+
+def test_solve_offsets_removes_datum_differences():
+    """Three tiles in a row with datums +0.3, -0.2 and +0.5 m off, and a fourth tile apart."""
+    true = {"a": 0.3, "b": -0.2, "c": 0.5}
+    seams = [{"tiles": ["a", "b"], "n": 10, "mean": true["a"] - true["b"]},
+             {"tiles": ["b", "c"], "n": 30, "mean": true["b"] - true["c"]},
+             {"tiles": ["a", "c"], "n": 1, "mean": true["a"] - true["c"]},
+             {"tiles": ["c", "d"], "n": 0, "mean": None}]
+    off = solve_offsets(["a", "b", "c", "d"], seams)
+    for x, y in (("a", "b"), ("b", "c"), ("a", "c")):
+        assert (true[x] + off[x]) - (true[y] + off[y]) == pytest.approx(0.0, abs=1e-12)
+    assert off["a"] + off["b"] + off["c"] == pytest.approx(0.0, abs=1e-12) and off["d"] == 0.0

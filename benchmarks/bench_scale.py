@@ -1,0 +1,341 @@
+"""How cost grows with the work: image size, tiles, workers -> docs/benchmarks/scale.md (+ JSON, PNG).
+
+Parts (``--parts``, each saves its rows into ``docs/benchmarks/scale.json``, replacing that part's
+earlier rows; the Markdown is rewritten from all rows, so parts can run at different times):
+
+``simulate``
+    ``lunar-dem simulate --preset small`` with 4 views of 128, 256 and 512 px: wall time and peak
+    RSS against the pixel count.
+``images``
+    ``lunar-dem build`` (the default model, ``--quality draft``, ``--iters`` fixed steps) on 4
+    views of 512 ... 4096 px: the 256 px ``small`` views enlarged by whole factors
+    (:func:`lunar_satnerf.scene.upscale.upscale_dataset`: every pixel repeated, the pinhole
+    intrinsics scaled; ``gsd_m`` and so the DEM grid kept, so that only the images grow), with the default
+    ``--memory-gb`` (past it rays are cast per batch from pixel indices), and the largest size
+    once more with a budget that stores every ray. Peak RSS of the build process and the
+    report's stage times (load, train, extract).
+``tiles``
+    the ``large`` preset (700 x 700 m, 4 pushbroom views of 384 px) built untiled and as 4 x 4
+    tiles (``--tile-size 175 --tile-overlap 25``, the same ``--iters`` per tile) with 1 and 2
+    local workers and once through a ``dask scheduler`` + ``dask worker`` started here: wall
+    time, peak RSS, seam RMS in every overlap, the mosaic's MAE against the truth.
+
+Fitted exponents are least-squares slopes of log(cost) against log(pixels). The 20 x 20 km
+estimate scales the measured per-tile costs (training per step, extraction per DEM cell, the
+per-tile overhead) to 1 km tiles at 1 m posting.
+
+Every measured process runs with ``nice -n 19``, one BLAS/torch thread per process; the machine
+is shared (its load is recorded beside each part). Run from the repository root:
+``.venv/bin/python benchmarks/bench_scale.py`` (``--parts images`` etc.; ``--quick`` for a small
+smoke run into a temporary folder, writing nothing under docs/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+PARTS = ("simulate", "images", "tiles")
+#: the tile site: 4 x 4 tiles of the large preset
+TILE_ARGS = ["--tile-size", "175", "--tile-overlap", "25"]
+#: a 20 x 20 km site at 1 m posting, cut into tiles of this core side (m) and overlap (m)
+PAPER_SITE_M, PAPER_POSTING_M, PAPER_TILE_M, PAPER_OVERLAP_M = 20000.0, 1.0, 1000.0, 50.0
+
+_CHILD = """
+import json, resource, sys, time
+from cli.main import main
+t = time.perf_counter()
+rc = main(sys.argv[1:])
+wall = time.perf_counter() - t
+print(json.dumps({"rc": rc, "wall_s": wall, "rss_self_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "rss_children_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
+"""
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1"}
+
+
+def run_cli(argv: list) -> dict:
+    """``lunar-dem ARGV`` in a niced child process: its rc, wall seconds and peak RSS (MiB)."""
+    res = subprocess.run(["nice", "-n", "19", sys.executable, "-c", _CHILD, *map(str, argv)], env=_env(),
+                         capture_output=True, text=True)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{\"rc\"")]
+    if not lines:
+        raise RuntimeError(f"lunar-dem {' '.join(map(str, argv))} gave no result: {res.stderr[-3000:]}")
+    return json.loads(lines[-1])
+
+
+def loadavg() -> list:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def fit_exponent(x, y) -> float | None:
+    """Slope of log y against log x (None with fewer than 2 points)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0)
+    if ok.sum() < 2:
+        return None
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# parts
+
+
+def part_simulate(work: Path, sizes) -> list:
+    rows = []
+    for px in sizes:
+        out = work / f"sim_{px}"
+        r = run_cli(["simulate", "--preset", "small", "--out", out, "--views", 4, "--size", px, "-q"])
+        rows.append({"part": "simulate", "px": px, "views": 4, "pixels": 4 * px * px, "wall_s": r["wall_s"],
+                     "rss_mb": r["rss_self_mb"], "rc": r["rc"], "load": loadavg()})
+        print(f"simulate {px} px: {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB", flush=True)
+    return rows
+
+
+def _build_row(part: str, r: dict, out: Path, **extra) -> dict:
+    rep = json.loads((out / "report.json").read_text()) if (out / "report.json").is_file() else {}
+    truth = rep.get("truth") or {}
+    return {"part": part, **extra, "rc": r["rc"], "wall_s": r["wall_s"], "rss_mb": r["rss_self_mb"],
+            "rss_children_mb": r["rss_children_mb"], "timings": rep.get("timings"), "mae_m": truth.get("mae"),
+            "mae_gsd": truth.get("mae_gsd"), "seams": rep.get("seams"), "seam_rms_max_gsd": rep.get("seam_rms_max_gsd"),
+            "tiles": [{k: t.get(k) for k in ("name", "status", "seconds", "iters", "timings", "bounds")}
+                      for t in (rep.get("tiles") or {}).get("items", [])],
+            "grid_shape": (rep.get("grid") or {}).get("shape"), "posting_m": rep.get("posting_m"), "load": loadavg()}
+
+
+def part_images(work: Path, base_px: int, factors, iters: int) -> list:
+    from lunar_satnerf.scene.upscale import upscale_dataset
+
+    base = work / f"img_base_{base_px}"
+    if not (base / "scene.json").is_file():
+        r = run_cli(["simulate", "--preset", "small", "--out", base, "--views", 4, "--size", base_px, "-q"])
+        if r["rc"] != 0:
+            raise RuntimeError("simulate failed")
+    rows = []
+    runs = [(f, None) for f in factors] + [(factors[-1], 64.0)]
+    for f, mem in runs:
+        ds = work / f"img_{base_px * f}"
+        if not ds.exists():
+            upscale_dataset(base, ds, f, scale_gsd=False)
+        out = work / f"img_build_{base_px * f}_{mem}"
+        shutil.rmtree(out, ignore_errors=True)
+        argv = ["build", ds, "--out", out, "--quality", "draft", "--iters", iters, "-q"]
+        if mem is not None:
+            argv += ["--memory-gb", mem]
+        r = run_cli(argv)
+        px = base_px * f
+        rows.append(_build_row("images", r, out, px=px, views=4, pixels=4 * px * px, memory_gb=mem, iters=iters))
+        print(f"build 4 x {px} px (memory {mem or 'default'}): rc {r['rc']}, {r['wall_s']:.1f} s, "
+              f"{r['rss_self_mb']:.0f} MiB, timings {rows[-1]['timings']}", flush=True)
+        shutil.rmtree(out, ignore_errors=True)
+    return rows
+
+
+def _start_scheduler(work: Path):
+    sched_file = work / "scheduler.json"
+    sched_file.unlink(missing_ok=True)
+    sched = subprocess.Popen(["nice", "-n", "19", sys.executable, "-m", "distributed.cli.dask_scheduler",
+                              "--scheduler-file", str(sched_file), "--no-dashboard", "--host", "127.0.0.1"],
+                             env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    for _ in range(300):
+        if sched_file.is_file() and json.loads(sched_file.read_text() or "{}").get("address"):
+            break
+        time.sleep(0.1)
+    address = json.loads(sched_file.read_text())["address"]
+    worker = subprocess.Popen(["nice", "-n", "19", sys.executable, "-m", "distributed.cli.dask_worker", address,
+                               "--nthreads", "1", "--no-dashboard"], env=_env(), stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    return address, [worker, sched]
+
+
+def part_tiles(work: Path, px: int, iters: int, modes) -> list:
+    site = work / f"site_{px}"
+    if not (site / "scene.json").is_file():
+        r = run_cli(["simulate", "--preset", "large", "--out", site, "--views", 4, "--size", px, "-q"])
+        if r["rc"] != 0:
+            raise RuntimeError("simulate failed")
+    rows = []
+    for mode in modes:
+        out = work / f"tiles_{mode}"
+        shutil.rmtree(out, ignore_errors=True)
+        argv = ["build", site, "--out", out, "--quality", "draft", "--iters", iters, "-q"]
+        procs = []
+        if mode == "untiled":
+            pass
+        elif mode == "scheduler":
+            address, procs = _start_scheduler(work)
+            argv += [*TILE_ARGS, "--scheduler", address]
+        else:
+            argv += [*TILE_ARGS, "--workers", mode.split("-")[0]]
+        try:
+            r = run_cli(argv)
+        finally:
+            for p in procs:
+                p.terminate()
+                p.wait(timeout=60)
+        rows.append(_build_row("tiles", r, out, mode=mode, px=px, iters=iters))
+        print(f"site {mode}: rc {r['rc']}, {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB (children "
+              f"{r['rss_children_mb']:.0f}), MAE {rows[-1]['mae_m']}, seam max {rows[-1]['seam_rms_max_gsd']} GSD",
+              flush=True)
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# the report
+
+
+def _fmt(v, spec=".2f"):
+    return "-" if v is None else format(v, spec)
+
+
+def paper_estimate(rows: list) -> dict | None:
+    """The 20 x 20 km estimate from the tiled rows (module docstring)."""
+    tiled = [r for r in rows if r["part"] == "tiles" and r["mode"] == "1-worker" and r["tiles"]]
+    if not tiled:
+        return None
+    r = tiled[-1]
+    done = [t for t in r["tiles"] if t["timings"]]
+    train_per_step = float(np.median([t["timings"]["train"] / max(1, t["iters"]) for t in done]))
+    cells = []
+    for t in done:
+        e0, e1, n0, n1 = t["bounds"]
+        cells.append((e1 - e0) * (n1 - n0))
+    posting = r["posting_m"]
+    extract_per_cell = float(np.median([t["timings"]["extract"] / (c / posting ** 2) for t, c in zip(done, cells)]))
+    overhead = float(np.median([t["seconds"] - sum(t["timings"].get(k, 0.0) for k in ("train", "extract"))
+                                for t in done]))
+    n_side = math.ceil(PAPER_SITE_M / PAPER_TILE_M)
+    n_tiles = n_side * n_side
+    tile_cells = ((PAPER_TILE_M + PAPER_OVERLAP_M) / PAPER_POSTING_M) ** 2
+    from lunar_satnerf.config import make_config
+
+    steps = {q: make_config("surface", q).train.iters for q in ("draft", "standard")}
+    per_tile = {q: steps[q] * train_per_step + tile_cells * extract_per_cell + overhead for q in steps}
+    return {"tiles": n_tiles, "tile_cells": tile_cells, "train_s_per_step": train_per_step,
+            "extract_s_per_cell": extract_per_cell, "overhead_s": overhead, "steps": steps, "per_tile_s": per_tile,
+            "wall_h": {q: {n: math.ceil(n_tiles / n) * per_tile[q] / 3600 for n in (1, 2, 16, 64, 400)}
+                       for q in per_tile}}
+
+
+def write_markdown(doc: dict, path: Path) -> None:
+    rows = doc["rows"]
+    L = ["# How cost grows: image size, tiles, workers", "",
+         "Written by `benchmarks/bench_scale.py` (issue 13); do not edit by hand. Machine: "
+         f"{doc.get('machine')}; every measured process niced and single-threaded, on a machine shared "
+         "with other engineers (the 1-minute load average is recorded beside each row).", ""]
+    sim = [r for r in rows if r["part"] == "simulate"]
+    if sim:
+        L += ["## simulate (4 views of the `small` preset)", "", "| px | Mpx (4 views) | wall s | peak RSS MiB | load |",
+              "|---:|---:|---:|---:|---|"]
+        L += [f"| {r['px']} | {r['pixels'] / 1e6:.2f} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} | {r['load'][0]} |" for r in sim]
+        L += ["", f"Fitted exponents against pixels: wall {_fmt(fit_exponent([r['pixels'] for r in sim], [r['wall_s'] for r in sim]))}, "
+              f"RSS {_fmt(fit_exponent([r['pixels'] for r in sim], [r['rss_mb'] for r in sim]))}.", ""]
+    img = [r for r in rows if r["part"] == "images"]
+    if img:
+        L += ["## build against image size (4 views, default model, draft, fixed steps)", "",
+              "| px | Mpx | --memory-gb | rc | wall s | load s | train s | extract s | peak RSS MiB | DEM grid | MAE GSD | machine load |",
+              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|"]
+        for r in img:
+            t = r["timings"] or {}
+            L.append(f"| {r['px']} | {r['pixels'] / 1e6:.1f} | {r['memory_gb'] or 'default'} | {r['rc']} | {r['wall_s']:.1f} | "
+                     f"{_fmt(t.get('load'), '.1f')} | {_fmt(t.get('train'), '.1f')} | {_fmt(t.get('extract'), '.1f')} | "
+                     f"{r['rss_mb']:.0f} | {r['grid_shape']} | {_fmt(r['mae_gsd'])} | {r['load'][0]} |")
+        d = [r for r in img if r["memory_gb"] is None and r["timings"]]
+        px = [r["pixels"] for r in d]
+        L += ["", "Fitted exponents against pixels (default budget): "
+              + ", ".join(f"{k} {_fmt(fit_exponent(px, [r['timings'].get(k, 0) for r in d]))}" for k in ("load", "train", "extract"))
+              + f", peak RSS {_fmt(fit_exponent(px, [r['rss_mb'] for r in d]))}.", ""]
+    til = [r for r in rows if r["part"] == "tiles"]
+    if til:
+        L += ["## a site of 16 tiles (`large` preset, 700 x 700 m, 4 pushbroom views of "
+              f"{til[0]['px']} px; 4 x 4 tiles of 175 m + 25 m overlap; {til[0]['iters']} steps per tile)", "",
+              "| run | rc | wall s | peak RSS MiB (main / largest child) | mosaic MAE m | MAE GSD | worst seam RMS GSD | machine load |",
+              "|---|---:|---:|---|---:|---:|---:|---|"]
+        for r in til:
+            L.append(f"| {r['mode']} | {r['rc']} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} / {r['rss_children_mb']:.0f} | "
+                     f"{_fmt(r['mae_m'], '.3f')} | {_fmt(r['mae_gsd'])} | {_fmt(r['seam_rms_max_gsd'])} | {r['load'][0]} |")
+        one = next((r for r in til if r["mode"] == "1-worker"), None)
+        two = next((r for r in til if r["mode"] == "2-workers"), None)
+        if one and two:
+            L += ["", f"Speed-up of 2 local workers over 1: {one['wall_s'] / two['wall_s']:.2f} x (2 cores, shared)."]
+        seams = next((r["seams"] for r in til if r.get("seams")), None)
+        if seams:
+            L += ["", "Seams of the 1-worker run (RMS of the two tiles' DEM difference in each overlap):", "",
+                  "| tiles | cells | mean m | RMS m | RMS GSD |", "|---|---:|---:|---:|---:|"]
+            L += [f"| {s['tiles'][0]} / {s['tiles'][1]} | {s['n']} | {s['mean']:+.3f} | {s['rms']:.3f} | {s['rms_gsd']:.2f} |"
+                  for s in seams]
+        L.append("")
+    est = paper_estimate(rows)
+    if est:
+        L += ["## paper estimate: a 20 x 20 km site at 1 m posting", "",
+              f"{est['tiles']} tiles of {PAPER_TILE_M:.0f} m (+{PAPER_OVERLAP_M:.0f} m overlap), "
+              f"{est['tile_cells'] / 1e6:.2f} M cells each. From the 1-worker tiled run: training "
+              f"{est['train_s_per_step'] * 1e3:.0f} ms per step (independent of the tile's area: a fixed batch), "
+              f"extraction {est['extract_s_per_cell'] * 1e6:.1f} us per DEM cell, {est['overhead_s']:.1f} s per tile "
+              "otherwise (start, load, write). CPU only: no GPU was available to this task.", "",
+              "| quality (steps) | per tile s | 1 worker h | 2 | 16 | 64 | 400 |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for q, s in est["per_tile_s"].items():
+            w = est["wall_h"][q]
+            L.append(f"| {q} ({est['steps'][q]}) | {s:.0f} | " + " | ".join(f"{w[n]:.1f}" for n in (1, 2, 16, 64, 400)) + " |")
+        L += ["", "Assumes the steps per tile of the preset suffice for a 1 km tile, as they do for the 175 m tiles "
+              "measured, and that workers do not share cores; the images' reading is not in these figures "
+              "(each tile reads only its footprint windows)."]
+    path.write_text("\n".join(L) + "\n")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--parts", default=",".join(PARTS), help="comma-separated from " + ", ".join(PARTS))
+    p.add_argument("--work", default=None, help="scratch folder (default a temporary one)")
+    p.add_argument("--iters", type=int, default=100, help="training steps per build / per tile")
+    p.add_argument("--factors", default="2,4,8,16", help="image enlargement factors of the 256 px views")
+    p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler")
+    p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
+    p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "scale.md"))
+    a = p.parse_args()
+    from machine_info import cpu_model
+
+    parts = [s for s in a.parts.split(",") if s]
+    work = Path(a.work or tempfile.mkdtemp(prefix="bench_scale_"))
+    work.mkdir(parents=True, exist_ok=True)
+    out_md = Path(a.out) if not a.quick else work / "scale.md"
+    out_json = out_md.with_suffix(".json")
+    doc = json.loads(out_json.read_text()) if out_json.is_file() else {"rows": []}
+    doc["machine"] = f"{cpu_model('unknown CPU')}, {os.cpu_count()} cores, {socket.gethostname()}"
+    factors = [int(v) for v in a.factors.split(",")]
+    for part in parts:
+        if part == "simulate":
+            rows = part_simulate(work, [64, 128] if a.quick else [128, 256, 512])
+        elif part == "images":
+            rows = part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters)
+        elif part == "tiles":
+            rows = part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","))
+        else:
+            raise SystemExit(f"unknown part {part!r}; use {', '.join(PARTS)}")
+        doc["rows"] = [r for r in doc["rows"] if r["part"] != part] + rows
+        out_json.write_text(json.dumps(doc, indent=1) + "\n")
+        write_markdown(doc, out_md)
+    print(f"wrote {out_md}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    raise SystemExit(main())

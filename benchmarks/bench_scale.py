@@ -109,6 +109,15 @@ def part_simulate(work: Path, sizes) -> list:
     return rows
 
 
+def _simulated(folder: Path, preset: str, px: int) -> Path:
+    """A 4-view dataset of ``preset`` at ``px`` in ``folder`` (simulated unless already there)."""
+    if not (folder / "scene.json").is_file():
+        r = run_cli(["simulate", "--preset", preset, "--out", folder, "--views", 4, "--size", px, "-q"])
+        if r["rc"] != 0:
+            raise RuntimeError(f"lunar-dem simulate --preset {preset} --size {px} failed")
+    return folder
+
+
 def _build_row(part: str, r: dict, out: Path, **extra) -> dict:
     rep = json.loads((out / "report.json").read_text()) if (out / "report.json").is_file() else {}
     truth = rep.get("truth") or {}
@@ -123,11 +132,7 @@ def _build_row(part: str, r: dict, out: Path, **extra) -> dict:
 def part_images(work: Path, base_px: int, factors, iters: int) -> list:
     from lunar_satnerf.scene.upscale import upscale_dataset
 
-    base = work / f"img_base_{base_px}"
-    if not (base / "scene.json").is_file():
-        r = run_cli(["simulate", "--preset", "small", "--out", base, "--views", 4, "--size", base_px, "-q"])
-        if r["rc"] != 0:
-            raise RuntimeError("simulate failed")
+    base = _simulated(work / f"img_base_{base_px}", "small", base_px)
     rows = []
     runs = [(f, None) for f in factors] + [(factors[-1], 64.0)]
     for f, mem in runs:
@@ -166,11 +171,7 @@ def _start_scheduler(work: Path):
 
 
 def part_tiles(work: Path, px: int, iters: int, modes) -> list:
-    site = work / f"site_{px}"
-    if not (site / "scene.json").is_file():
-        r = run_cli(["simulate", "--preset", "large", "--out", site, "--views", 4, "--size", px, "-q"])
-        if r["rc"] != 0:
-            raise RuntimeError("simulate failed")
+    site = _simulated(work / f"site_{px}", "large", px)
     rows = []
     for mode in modes:
         out = work / f"tiles_{mode}"

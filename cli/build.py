@@ -77,7 +77,7 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from lunar_satnerf.pipeline import build
+    from lunar_satnerf.tiledbuild import build
 
     anchors = None if args.anchors is None else tuple(a for a in args.anchors.split(",") if a.strip())
     tiles = _tile_options(args)

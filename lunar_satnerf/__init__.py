@@ -13,7 +13,8 @@ __all__ = lazy_package(__name__, """
     errors: SatNerfError DatasetError SceneSpecError ConfigError OutputError AdjustmentError BuildInterrupted
     dataset: Dataset load_dataset
     train: train_field TrainedField load_field
-    pipeline: build BuildOptions
+    pipeline: BuildOptions
+    tiledbuild: build
     tiles: TileOptions
     adjust: adjust_dataset AdjustOptions
     scoring: TruthScorer

@@ -726,7 +726,7 @@ def _load(dataset_dir, out_dir, opts: BuildOptions) -> tuple:
     return ds, plan, checks, dataset_fingerprint(ds)
 
 
-def build(dataset_dir, out_dir, options: BuildOptions | None = None, *, tiles=None, client=None, **changes) -> dict:
+def build(dataset_dir, out_dir, options: BuildOptions | None = None, **changes) -> dict:
     """Train a field on a dataset and write its DEM products and ``report.json``.
 
     Parameters
@@ -738,12 +738,6 @@ def build(dataset_dir, out_dir, options: BuildOptions | None = None, *, tiles=No
         (an earlier build, replaced once the new one is complete) or ``resume``.
     options:
         :class:`BuildOptions`; keyword ``changes`` replace its fields.
-    tiles:
-        A :class:`~lunar_satnerf.tiles.TileOptions`: build the site as tiles on Dask and mosaic
-        them (:mod:`lunar_satnerf.tiledbuild`, which says what the report then holds).
-    client:
-        With ``tiles``: a :class:`distributed.Client` to run the tiles on (None: the
-        ``tiles.scheduler``'s, or an embedded ``LocalCluster``).
 
     Returns
     -------
@@ -762,10 +756,6 @@ def build(dataset_dir, out_dir, options: BuildOptions | None = None, *, tiles=No
         earlier build is; nothing else is written).
     """
     opts = replace(options or BuildOptions(), **changes)
-    if tiles is not None:
-        from .tiledbuild import build_tiled
-
-        return build_tiled(dataset_dir, out_dir, opts, tiles, client=client)
     progress = sys.stderr.isatty() if opts.progress is None else bool(opts.progress)
     ctx = {"t0": time.perf_counter(), "timings": {}, "progress": progress, "ba_report": None}
     try:

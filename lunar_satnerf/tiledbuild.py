@@ -43,7 +43,7 @@ from cameras.files import json_ready
 from .errors import ConfigError, SatNerfError
 from .tiles import TILE_DATASETS_DIR, TILES_DIR, TileJob, tile_grid, tile_manifest
 
-__all__ = ["build_tiled", "MOSAIC_PRODUCTS"]
+__all__ = ["build", "build_tiled", "MOSAIC_PRODUCTS"]
 
 log = logging.getLogger("lunar_satnerf.tiledbuild")
 
@@ -266,3 +266,30 @@ def build_tiled(dataset_dir, out_dir, opts, tiles, client=None) -> dict:
     finally:
         lock.release()
 
+
+
+def build(dataset_dir, out_dir, options=None, *, tiles=None, client=None, **changes) -> dict:
+    """``lunar-dem build`` as a function: :func:`lunar_satnerf.pipeline.build` (its parameters,
+    report and errors), or with ``tiles`` the tiled build of this module.
+
+    Parameters
+    ----------
+    dataset_dir, out_dir, options, changes:
+        As :func:`lunar_satnerf.pipeline.build` (a :class:`~lunar_satnerf.pipeline.BuildOptions`
+        whose fields ``changes`` replace).
+    tiles:
+        A :class:`~lunar_satnerf.tiles.TileOptions`: build the site as tiles on Dask and mosaic
+        them (:func:`build_tiled`; the module docstring says what the report holds).
+    client:
+        With ``tiles``: a :class:`distributed.Client` to run the tiles on (None: the
+        ``tiles.scheduler``'s, or an embedded ``LocalCluster``).
+    """
+    from dataclasses import replace
+
+    from . import pipeline
+
+    if tiles is None:
+        if client is not None:
+            raise ConfigError("a Dask client runs tiles only; give tiles=TileOptions(size_m=...) with it")
+        return pipeline.build(dataset_dir, out_dir, options, **changes)
+    return build_tiled(dataset_dir, out_dir, replace(options or pipeline.BuildOptions(), **changes), tiles, client)

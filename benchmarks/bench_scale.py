@@ -214,14 +214,17 @@ def paper_estimate(rows: list) -> dict | None:
     r = tiled[-1]
     done = [t for t in r["tiles"] if t["timings"]]
     train_per_step = float(np.median([t["timings"]["train"] / max(1, t["iters"]) for t in done]))
-    cells = []
-    for t in done:
-        e0, e1, n0, n1 = t["bounds"]
-        cells.append((e1 - e0) * (n1 - n0))
     posting = r["posting_m"]
-    extract_per_cell = float(np.median([t["timings"]["extract"] / (c / posting ** 2) for t, c in zip(done, cells)]))
+    # extraction = a + b cells, fitted over the tiles and the untiled build of the same site
+    cells = [(t["bounds"][1] - t["bounds"][0]) * (t["bounds"][3] - t["bounds"][2]) / posting ** 2 for t in done]
+    secs = [t["timings"]["extract"] for t in done]
+    for u in (u for u in rows if u["part"] == "tiles" and u["mode"] == "untiled" and u["timings"]):
+        cells.append(float(np.prod(u["grid_shape"])))
+        secs.append(u["timings"]["extract"])
+    b, a = np.polyfit(cells, secs, 1) if len(set(cells)) > 1 else (secs[-1] / cells[-1], 0.0)
+    extract_per_cell, extract_fixed = (float(b), float(a)) if b > 0 else (secs[-1] / cells[-1], 0.0)
     overhead = float(np.median([t["seconds"] - sum(t["timings"].get(k, 0.0) for k in ("train", "extract"))
-                                for t in done]))
+                                for t in done])) + extract_fixed
     n_side = math.ceil(PAPER_SITE_M / PAPER_TILE_M)
     n_tiles = n_side * n_side
     tile_cells = ((PAPER_TILE_M + PAPER_OVERLAP_M) / PAPER_POSTING_M) ** 2
@@ -289,8 +292,9 @@ def write_markdown(doc: dict, path: Path) -> None:
               f"{est['tiles']} tiles of {PAPER_TILE_M:.0f} m (+{PAPER_OVERLAP_M:.0f} m overlap), "
               f"{est['tile_cells'] / 1e6:.2f} M cells each. From the 1-worker tiled run: training "
               f"{est['train_s_per_step'] * 1e3:.0f} ms per step (independent of the tile's area: a fixed batch), "
-              f"extraction {est['extract_s_per_cell'] * 1e6:.1f} us per DEM cell, {est['overhead_s']:.1f} s per tile "
-              "otherwise (start, load, write). CPU only: no GPU was available to this task.", "",
+              f"extraction {est['extract_s_per_cell'] * 1e6:.1f} us per DEM cell (a line through the tiles' and the untiled "
+              f"build's extraction times), {est['overhead_s']:.1f} s per tile otherwise (start, load, compare, write, "
+              "and the line's intercept). CPU only: no GPU was available to this task.", "",
               "| quality (steps) | per tile s | 1 worker h | 2 | 16 | 64 | 400 |", "|---|---:|---:|---:|---:|---:|---:|"]
         for q, s in est["per_tile_s"].items():
             w = est["wall_h"][q]
@@ -310,10 +314,13 @@ def main() -> int:
     p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler")
     p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
     p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "scale.md"))
+    p.add_argument("--merge", nargs="*", default=[], metavar="JSON",
+                   help="take the parts measured into other runs' scale.json files (run at the same time "
+                        "in other --work folders), replacing those parts here, and rewrite the Markdown")
     a = p.parse_args()
     from machine_info import cpu_model
 
-    parts = [s for s in a.parts.split(",") if s]
+    parts = [s for s in a.parts.split(",") if s] if not a.merge else []
     work = Path(a.work or tempfile.mkdtemp(prefix="bench_scale_"))
     work.mkdir(parents=True, exist_ok=True)
     out_md = Path(a.out) if not a.quick else work / "scale.md"
@@ -321,6 +328,11 @@ def main() -> int:
     doc = json.loads(out_json.read_text()) if out_json.is_file() else {"rows": []}
     doc["machine"] = f"{cpu_model('unknown CPU')}, {os.cpu_count()} cores, {socket.gethostname()}"
     factors = [int(v) for v in a.factors.split(",")]
+    for other in a.merge:
+        rows = json.loads(Path(other).read_text())["rows"]
+        got = {r["part"] for r in rows}
+        doc["rows"] = [r for r in doc["rows"] if r["part"] not in got] + rows
+        parts = [q for q in parts if q not in got]
     for part in parts:
         if part == "simulate":
             rows = part_simulate(work, [64, 128] if a.quick else [128, 256, 512])
@@ -331,6 +343,9 @@ def main() -> int:
         else:
             raise SystemExit(f"unknown part {part!r}; use {', '.join(PARTS)}")
         doc["rows"] = [r for r in doc["rows"] if r["part"] != part] + rows
+        out_json.write_text(json.dumps(doc, indent=1) + "\n")
+        write_markdown(doc, out_md)
+    if a.merge:
         out_json.write_text(json.dumps(doc, indent=1) + "\n")
         write_markdown(doc, out_md)
     print(f"wrote {out_md}")

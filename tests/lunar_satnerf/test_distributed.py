@@ -167,3 +167,21 @@ def test_build_through_a_started_scheduler_and_worker(ds, tiled, tmp_path):
             if p is not None:
                 p.terminate()
                 p.wait(timeout=30)
+
+
+def test_zero_overlap_leaves_no_gap_between_tiles(ds, tmp_path, local_client):
+    """Tiles that only touch: the mosaic has a value in every cell along their common edges."""
+    from lunar_satnerf import build
+
+    report = build(ds, tmp_path / "b", model="snerf", quality="draft", iters=2, posting_m=0.25, progress=False,
+                   tiles=TileOptions(size_m=2.5, overlap_m=0.0), client=local_client)
+    assert [t["status"] for t in report["tiles"]["items"]] == ["done"] * 4
+    assert all(t["bounds"] == t["core"] for t in report["tiles"]["items"])
+    mosaic = read_dem(tmp_path / "b" / "dem.tif")
+    h = np.asarray(mosaic.heights)
+    assert h.shape == (21, 21)  # 5 m at 0.25 m, snapped outward to whole cells of the map
+    tiles_valid = all(np.isfinite(read_dem(tmp_path / "b" / "tiles" / n / "dem.tif").heights).all()
+                      for n in ("0_0", "0_1", "1_0", "1_1"))
+    assert tiles_valid and np.isfinite(h).all()
+    # the tiles' grids, each snapped outward, still meet: every seam shares at least one row or column
+    assert {tuple(x["tiles"]) for x in report["seams_unaligned"] if x["n"] > 0} >= {("0_0", "0_1"), ("0_0", "1_0")}

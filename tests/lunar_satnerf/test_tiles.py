@@ -154,3 +154,15 @@ def test_solve_offsets_removes_datum_differences():
     for x, y in (("a", "b"), ("b", "c"), ("a", "c")):
         assert (true[x] + off[x]) - (true[y] + off[y]) == pytest.approx(0.0, abs=1e-12)
     assert off["a"] + off["b"] + off["c"] == pytest.approx(0.0, abs=1e-12) and off["d"] == 0.0
+
+
+@pytest.mark.parametrize("extra, word", [(["--workers", "2"], "--tile-size"), (["--scheduler", "tcp://x:1"], "--tile-size"),
+                                         (["--tile-size", "-3"], "--tile-size"), (["--memory-gb", "0"], "--memory-gb"),
+                                         (["--tile-size", "0.5"], "cells")])
+def test_cli_refuses_bad_tile_and_memory_options(shifted_ds, tmp_path, capsys, extra, word):
+    from cli.main import main
+
+    rc = main(["build", str(shifted_ds), "--out", str(tmp_path / "b"), "--iters", "1", "-q", *extra])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and word in err, err
+    assert not (tmp_path / "b").exists()

@@ -133,11 +133,11 @@ class BuildOptions:
 # input checks
 
 
-def _scene_points(ds: Dataset, n: int = 5) -> np.ndarray:
-    """Body-fixed points on an ``n x n`` grid over the scene at mid-altitude."""
+def _scene_points(ds: Dataset, n: int = 5, bounds=None) -> np.ndarray:
+    """Body-fixed points on an ``n x n`` grid over the scene (or the box ``bounds``) at mid-altitude."""
     from cameras import lonlat_to_xyz
 
-    e0, e1, n0, n1 = ds.local_bounds()
+    e0, e1, n0, n1 = ds.local_bounds() if bounds is None else bounds
     ee, nn = np.meshgrid(np.linspace(e0, e1, n), np.linspace(n0, n1, n))
     h = 0.5 * (ds.altitude_range[0] + ds.altitude_range[1])
     frame = ds.frame

@@ -136,19 +136,17 @@ def tile_manifest(ds, tile: Tile) -> tuple[dict | None, dict]:
     manifest = json.loads(json.dumps(ds.manifest))
     root = ds.root
     e0, e1, n0, n1 = tile.bounds
+    pts = _scene_points(ds, bounds=tile.bounds)
     kept, dropped, entries = [], [], []
-    box_ds = _BoxView(ds, tile.bounds)
-    pts = _scene_points(box_ds)
     for i, (rec, entry) in enumerate(zip(ds.images, manifest["images"])):
         cam = ds.load_camera(i)
-        win = footprint_window(cam, ds.frame, tile.bounds, ds.altitude_range)
-        if win is None or not np.any(cam.sees(pts)):
+        if footprint_window(cam, ds.frame, tile.bounds, ds.altitude_range) is None or not np.any(cam.sees(pts)):
             dropped.append(rec.name)
             continue
-        kept.append(rec.name)
+        kept.append(rec)
         entries.append({k: (_absolute(root, v) if k in _IMAGE_PATHS else v) for k, v in entry.items()})
-    info = {"images": kept, "dropped": dropped}
-    if not any(ds.images[[r.name for r in ds.images].index(n)].split == "train" for n in kept):
+    info = {"images": [r.name for r in kept], "dropped": dropped}
+    if not any(r.split == "train" for r in kept):
         return None, info
     manifest["images"] = entries
     manifest["bounds"] = {"east": [e0, e1], "north": [n0, n1]}
@@ -172,19 +170,6 @@ def _shots_inside(ds, path, bounds) -> bool:
     enu = ds.frame.lonlat_to_local(shots.lon, shots.lat, np.zeros_like(shots.lon))
     e0, e1, n0, n1 = bounds
     return bool(np.any((enu[..., 0] >= e0) & (enu[..., 0] <= e1) & (enu[..., 1] >= n0) & (enu[..., 1] <= n1)))
-
-
-class _BoxView:
-    """A dataset seen through another box (for the scene-point lattice of a tile)."""
-
-    def __init__(self, ds, bounds):
-        self.ds, self.bounds_ = ds, tuple(bounds)
-
-    def __getattr__(self, name):
-        return getattr(self.ds, name)
-
-    def local_bounds(self):
-        return self.bounds_
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ earlier rows; the Markdown is rewritten from all rows, so parts can run at diffe
     views of 512 ... 4096 px: the 256 px ``small`` views enlarged by whole factors
     (:func:`lunar_satnerf.scene.upscale.upscale_dataset`: every pixel repeated, the pinhole
     intrinsics scaled; ``gsd_m`` and so the DEM grid kept, so that only the images grow), with the default
-    ``--memory-gb`` (past it rays are cast per batch from pixel indices), and the largest size
-    once more with a budget that stores every ray. Peak RSS of the build process and the
+    ``--memory-gb`` (past it rays are cast per batch from pixel indices), and 2048 px
+    (``--stored-factor``) once more with a budget that stores every ray. Peak RSS of the build process and the
     report's stage times (load, train, extract).
 ``tiles``
     the ``large`` preset (700 x 700 m, 4 pushbroom views of 384 px) built untiled and as 4 x 4
@@ -98,15 +98,13 @@ def fit_exponent(x, y) -> float | None:
 # parts
 
 
-def part_simulate(work: Path, sizes) -> list:
-    rows = []
+def part_simulate(work: Path, sizes, emit) -> None:
     for px in sizes:
         out = work / f"sim_{px}"
         r = run_cli(["simulate", "--preset", "small", "--out", out, "--views", 4, "--size", px, "-q"])
-        rows.append({"part": "simulate", "px": px, "views": 4, "pixels": 4 * px * px, "wall_s": r["wall_s"],
-                     "rss_mb": r["rss_self_mb"], "rc": r["rc"], "load": loadavg()})
+        emit({"part": "simulate", "px": px, "views": 4, "pixels": 4 * px * px, "wall_s": r["wall_s"],
+              "rss_mb": r["rss_self_mb"], "rc": r["rc"], "load": loadavg()})
         print(f"simulate {px} px: {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB", flush=True)
-    return rows
 
 
 def _simulated(folder: Path, preset: str, px: int) -> Path:
@@ -129,12 +127,11 @@ def _build_row(part: str, r: dict, out: Path, **extra) -> dict:
             "grid_shape": (rep.get("grid") or {}).get("shape"), "posting_m": rep.get("posting_m"), "load": loadavg()}
 
 
-def part_images(work: Path, base_px: int, factors, iters: int) -> list:
+def part_images(work: Path, base_px: int, factors, iters: int, emit, stored_factor: int) -> None:
     from lunar_satnerf.scene.upscale import upscale_dataset
 
     base = _simulated(work / f"img_base_{base_px}", "small", base_px)
-    rows = []
-    runs = [(f, None) for f in factors] + [(factors[-1], 64.0)]
+    runs = [(f, None) for f in factors] + [(stored_factor, 64.0)]
     for f, mem in runs:
         ds = work / f"img_{base_px * f}"
         if not ds.exists():
@@ -146,11 +143,11 @@ def part_images(work: Path, base_px: int, factors, iters: int) -> list:
             argv += ["--memory-gb", mem]
         r = run_cli(argv)
         px = base_px * f
-        rows.append(_build_row("images", r, out, px=px, views=4, pixels=4 * px * px, memory_gb=mem, iters=iters))
+        row = _build_row("images", r, out, px=px, views=4, pixels=4 * px * px, memory_gb=mem, iters=iters)
+        emit(row)
         print(f"build 4 x {px} px (memory {mem or 'default'}): rc {r['rc']}, {r['wall_s']:.1f} s, "
-              f"{r['rss_self_mb']:.0f} MiB, timings {rows[-1]['timings']}", flush=True)
+              f"{r['rss_self_mb']:.0f} MiB, timings {row['timings']}", flush=True)
         shutil.rmtree(out, ignore_errors=True)
-    return rows
 
 
 def _start_scheduler(work: Path):
@@ -170,9 +167,8 @@ def _start_scheduler(work: Path):
     return address, [worker, sched]
 
 
-def part_tiles(work: Path, px: int, iters: int, modes) -> list:
+def part_tiles(work: Path, px: int, iters: int, modes, emit) -> None:
     site = _simulated(work / f"site_{px}", "large", px)
-    rows = []
     for mode in modes:
         out = work / f"tiles_{mode}"
         shutil.rmtree(out, ignore_errors=True)
@@ -191,11 +187,10 @@ def part_tiles(work: Path, px: int, iters: int, modes) -> list:
             for p in procs:
                 p.terminate()
                 p.wait(timeout=60)
-        rows.append(_build_row("tiles", r, out, mode=mode, px=px, iters=iters))
+        row = _build_row("tiles", r, out, mode=mode, px=px, iters=iters)
+        emit(row)
         print(f"site {mode}: rc {r['rc']}, {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB (children "
-              f"{r['rss_children_mb']:.0f}), MAE {rows[-1]['mae_m']}, seam max {rows[-1]['seam_rms_max_gsd']} GSD",
-              flush=True)
-    return rows
+              f"{r['rss_children_mb']:.0f}), MAE {row['mae_m']}, seam max {row['seam_rms_max_gsd']} GSD", flush=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -312,6 +307,7 @@ def main() -> int:
     p.add_argument("--iters", type=int, default=100, help="training steps per build / per tile")
     p.add_argument("--factors", default="2,4,8,16", help="image enlargement factors of the 256 px views")
     p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler")
+    p.add_argument("--stored-factor", type=int, default=8, help="the enlargement also built with every ray stored")
     p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
     p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "scale.md"))
     p.add_argument("--merge", nargs="*", default=[], metavar="JSON",
@@ -333,21 +329,28 @@ def main() -> int:
         got = {r["part"] for r in rows}
         doc["rows"] = [r for r in doc["rows"] if r["part"] not in got] + rows
         parts = [q for q in parts if q not in got]
+    def save() -> None:
+        out_json.write_text(json.dumps(doc, indent=1) + "\n")
+        write_markdown(doc, out_md)
+
     for part in parts:
+        doc["rows"] = [r for r in doc["rows"] if r["part"] != part]
+
+        def emit(row):
+            doc["rows"].append(row)
+            save()
+
         if part == "simulate":
-            rows = part_simulate(work, [64, 128] if a.quick else [128, 256, 512])
+            part_simulate(work, [64, 128] if a.quick else [128, 256, 512], emit)
         elif part == "images":
-            rows = part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters)
+            part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters, emit,
+                        stored_factor=a.stored_factor)
         elif part == "tiles":
-            rows = part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","))
+            part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","), emit)
         else:
             raise SystemExit(f"unknown part {part!r}; use {', '.join(PARTS)}")
-        doc["rows"] = [r for r in doc["rows"] if r["part"] != part] + rows
-        out_json.write_text(json.dumps(doc, indent=1) + "\n")
-        write_markdown(doc, out_md)
     if a.merge:
-        out_json.write_text(json.dumps(doc, indent=1) + "\n")
-        write_markdown(doc, out_md)
+        save()
     print(f"wrote {out_md}")
     return 0
 

@@ -121,13 +121,13 @@ def _build_row(part: str, r: dict, out: Path, **extra) -> dict:
     truth = rep.get("truth") or {}
     return {"part": part, **extra, "rc": r["rc"], "wall_s": r["wall_s"], "rss_mb": r["rss_self_mb"],
             "rss_children_mb": r["rss_children_mb"], "timings": rep.get("timings"), "mae_m": truth.get("mae"),
-            "mae_gsd": truth.get("mae_gsd"), "seams": rep.get("seams"), "seam_rms_max_gsd": rep.get("seam_rms_max_gsd"),
+            "mae_gsd": truth.get("mae_gsd"), "seams": rep.get("seams"), "seams_unaligned": rep.get("seams_unaligned"), "seam_rms_max_gsd": rep.get("seam_rms_max_gsd"),
             "tiles": [{k: t.get(k) for k in ("name", "status", "seconds", "iters", "timings", "bounds")}
                       for t in (rep.get("tiles") or {}).get("items", [])],
             "grid_shape": (rep.get("grid") or {}).get("shape"), "posting_m": rep.get("posting_m"), "load": loadavg()}
 
 
-def part_images(work: Path, base_px: int, factors, iters: int, emit, stored_factor: int) -> None:
+def part_images(work: Path, base_px: int, factors, iters: int, emit, stored_factor: int, anchors: str | None) -> None:
     from lunar_satnerf.scene.upscale import upscale_dataset
 
     base = _simulated(work / f"img_base_{base_px}", "small", base_px)
@@ -139,11 +139,14 @@ def part_images(work: Path, base_px: int, factors, iters: int, emit, stored_fact
         out = work / f"img_build_{base_px * f}_{mem}"
         shutil.rmtree(out, ignore_errors=True)
         argv = ["build", ds, "--out", out, "--quality", "draft", "--iters", iters, "-q"]
+        if anchors is not None:
+            argv += ["--anchors", anchors]
         if mem is not None:
             argv += ["--memory-gb", mem]
         r = run_cli(argv)
         px = base_px * f
-        row = _build_row("images", r, out, px=px, views=4, pixels=4 * px * px, memory_gb=mem, iters=iters)
+        row = _build_row("images", r, out, px=px, views=4, pixels=4 * px * px, memory_gb=mem, iters=iters,
+                         anchors=anchors or "default")
         emit(row)
         print(f"build 4 x {px} px (memory {mem or 'default'}): rc {r['rc']}, {r['wall_s']:.1f} s, "
               f"{r['rss_self_mb']:.0f} MiB, timings {row['timings']}", flush=True)
@@ -203,10 +206,11 @@ def _fmt(v, spec=".2f"):
 
 def paper_estimate(rows: list) -> dict | None:
     """The 20 x 20 km estimate from the tiled rows (module docstring)."""
-    tiled = [r for r in rows if r["part"] == "tiles" and r["mode"] == "1-worker" and r["tiles"]]
+    tiled = sorted((r for r in rows if r["part"] == "tiles" and r["mode"] != "untiled" and r["tiles"]),
+                   key=lambda r: r["mode"] != "1-worker")  # one worker's tiles had the cores to themselves
     if not tiled:
         return None
-    r = tiled[-1]
+    r = tiled[0]
     done = [t for t in r["tiles"] if t["timings"]]
     train_per_step = float(np.median([t["timings"]["train"] / max(1, t["iters"]) for t in done]))
     posting = r["posting_m"]
@@ -227,7 +231,7 @@ def paper_estimate(rows: list) -> dict | None:
 
     steps = {q: make_config("surface", q).train.iters for q in ("draft", "standard")}
     per_tile = {q: steps[q] * train_per_step + tile_cells * extract_per_cell + overhead for q in steps}
-    return {"tiles": n_tiles, "tile_cells": tile_cells, "train_s_per_step": train_per_step,
+    return {"from": r["mode"], "tiles": n_tiles, "tile_cells": tile_cells, "train_s_per_step": train_per_step,
             "extract_s_per_cell": extract_per_cell, "overhead_s": overhead, "steps": steps, "per_tile_s": per_tile,
             "wall_h": {q: {n: math.ceil(n_tiles / n) * per_tile[q] / 3600 for n in (1, 2, 16, 64, 400)}
                        for q in per_tile}}
@@ -248,7 +252,8 @@ def write_markdown(doc: dict, path: Path) -> None:
               f"RSS {_fmt(fit_exponent([r['pixels'] for r in sim], [r['rss_mb'] for r in sim]))}.", ""]
     img = [r for r in rows if r["part"] == "images"]
     if img:
-        L += ["## build against image size (4 views, default model, draft, fixed steps)", "",
+        L += ["## build against image size (4 views, default model, draft, fixed steps, "
+              f"anchors: {img[0].get('anchors', 'default')})", "",
               "| px | Mpx | --memory-gb | rc | wall s | load s | train s | extract s | peak RSS MiB | DEM grid | MAE GSD | machine load |",
               "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|"]
         for r in img:
@@ -274,19 +279,25 @@ def write_markdown(doc: dict, path: Path) -> None:
         two = next((r for r in til if r["mode"] == "2-workers"), None)
         if one and two:
             L += ["", f"Speed-up of 2 local workers over 1: {one['wall_s'] / two['wall_s']:.2f} x (2 cores, shared)."]
-        seams = next((r["seams"] for r in til if r.get("seams")), None)
-        if seams:
-            L += ["", "Seams of the 1-worker run (RMS of the two tiles' DEM difference in each overlap):", "",
-                  "| tiles | cells | mean m | RMS m | RMS GSD |", "|---|---:|---:|---:|---:|"]
-            L += [f"| {s['tiles'][0]} / {s['tiles'][1]} | {s['n']} | {s['mean']:+.3f} | {s['rms']:.3f} | {s['rms_gsd']:.2f} |"
-                  for s in seams]
+        first = next((r for r in til if r.get("seams")), None)
+        if first:
+            raw = {tuple(s["tiles"]): s for s in first.get("seams_unaligned") or []}
+            L += ["", f"Seams of the {first['mode']} run: RMS of the two tiles' DEM difference in each overlap after the "
+                  "tiles' joint vertical alignment (before it where recorded):", "",
+                  "| tiles | cells | mean m | RMS m | RMS GSD | before: mean m | RMS GSD |", "|---|---:|---:|---:|---:|---:|---:|"]
+            for s in first["seams"]:
+                b = raw.get(tuple(s["tiles"]))
+                L.append(f"| {s['tiles'][0]} / {s['tiles'][1]} | {s['n']} | {s['mean']:+.3f} | {s['rms']:.3f} | "
+                         f"{s['rms_gsd']:.2f} | {_fmt(b and b['mean'], '+.3f')} | {_fmt(b and b['rms_gsd'])} |")
         L.append("")
     est = paper_estimate(rows)
     if est:
         L += ["## paper estimate: a 20 x 20 km site at 1 m posting", "",
               f"{est['tiles']} tiles of {PAPER_TILE_M:.0f} m (+{PAPER_OVERLAP_M:.0f} m overlap), "
-              f"{est['tile_cells'] / 1e6:.2f} M cells each. From the 1-worker tiled run: training "
-              f"{est['train_s_per_step'] * 1e3:.0f} ms per step (independent of the tile's area: a fixed batch), "
+              f"{est['tile_cells'] / 1e6:.2f} M cells each. From the {est['from']} tiled run: training "
+              f"{est['train_s_per_step'] * 1e3:.0f} ms per step (the train stage over its steps; a fixed batch, so "
+              "independent of the tile's area, but it holds the tile's one-off anchor set-up - tie-point matching - "
+              "which more steps would spread), "
               f"extraction {est['extract_s_per_cell'] * 1e6:.1f} us per DEM cell (a line through the tiles' and the untiled "
               f"build's extraction times), {est['overhead_s']:.1f} s per tile otherwise (start, load, compare, write, "
               "and the line's intercept). CPU only: no GPU was available to this task.", "",
@@ -294,9 +305,9 @@ def write_markdown(doc: dict, path: Path) -> None:
         for q, s in est["per_tile_s"].items():
             w = est["wall_h"][q]
             L.append(f"| {q} ({est['steps'][q]}) | {s:.0f} | " + " | ".join(f"{w[n]:.1f}" for n in (1, 2, 16, 64, 400)) + " |")
-        L += ["", "Assumes the steps per tile of the preset suffice for a 1 km tile, as they do for the 175 m tiles "
-              "measured, and that workers do not share cores; the images' reading is not in these figures "
-              "(each tile reads only its footprint windows)."]
+        L += ["", "Assumptions, not measurements: that the preset's steps give a 1 km tile the accuracy they give an "
+              "untiled build of that size (the tiles above had far fewer steps), and that workers do not share "
+              "cores. Reading the images is in the per-tile overhead (each tile reads only its footprint windows)."]
     path.write_text("\n".join(L) + "\n")
 
 
@@ -307,6 +318,7 @@ def main() -> int:
     p.add_argument("--iters", type=int, default=100, help="training steps per build / per tile")
     p.add_argument("--factors", default="2,4,8,16", help="image enlargement factors of the 256 px views")
     p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler")
+    p.add_argument("--anchors", default=None, help="--anchors of the image-size builds (default: the model's)")
     p.add_argument("--stored-factor", type=int, default=8, help="the enlargement also built with every ray stored")
     p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
     p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "scale.md"))
@@ -344,7 +356,7 @@ def main() -> int:
             part_simulate(work, [64, 128] if a.quick else [128, 256, 512], emit)
         elif part == "images":
             part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters, emit,
-                        stored_factor=a.stored_factor)
+                        stored_factor=a.stored_factor, anchors=a.anchors)
         elif part == "tiles":
             part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","), emit)
         else:

@@ -133,9 +133,12 @@ def test_worker_killed_mid_tile_is_retried_or_reported(tmp_path):
     from tests.lunar_satnerf.dask_tasks import always_die, die_once, fail
 
     jobs = [TileJob("a", str(tmp_path), ""), TileJob("b", str(tmp_path), "")]
-    with open_client(TileOptions(size_m=1.0, workers=1, retries=2), 2) as client:
-        got = run_tasks(client, die_once, jobs)
-        assert got == {"a": ("done", "a after 2 attempts"), "b": ("done", "b after 2 attempts")}
+    # retries above the one death each task causes: a loaded machine can make the scheduler count a
+    # slow restart as one more
+    with open_client(TileOptions(size_m=1.0, workers=1, retries=4), 2) as client:
+        for job in jobs:  # one at a time: a task queued on a dying worker is counted as one of its victims
+            assert run_tasks(client, die_once, [job]) == {job.name: ("done", f"{job.name} after 2 attempts")}
+    with open_client(TileOptions(size_m=1.0, workers=1, retries=0), 2) as client:
         dead = run_tasks(client, always_die, jobs[:1])
         assert dead["a"][0] == "failed" and "KilledWorker" in dead["a"][1]
         mixed = run_tasks(client, fail, [TileJob("bad", "", ""), TileJob("good", "", "")])

@@ -237,6 +237,11 @@ def paper_estimate(rows: list) -> dict | None:
                        for q in per_tile}}
 
 
+def _section(title: str, header: str, align: str) -> list:
+    """A Markdown section's title and its table's first two lines."""
+    return [f"## {title}", "", header, align]
+
+
 def write_markdown(doc: dict, path: Path) -> None:
     rows = doc["rows"]
     L = ["# How cost grows: image size, tiles, workers", "",
@@ -245,17 +250,17 @@ def write_markdown(doc: dict, path: Path) -> None:
          "with other engineers (the 1-minute load average is recorded beside each row).", ""]
     sim = [r for r in rows if r["part"] == "simulate"]
     if sim:
-        L += ["## simulate (4 views of the `small` preset)", "", "| px | Mpx (4 views) | wall s | peak RSS MiB | load |",
-              "|---:|---:|---:|---:|---|"]
+        L += _section("simulate (4 views of the `small` preset)", "| px | Mpx (4 views) | wall s | peak RSS MiB | load |",
+                      "|---:|---:|---:|---:|---|")
         L += [f"| {r['px']} | {r['pixels'] / 1e6:.2f} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} | {r['load'][0]} |" for r in sim]
         L += ["", f"Fitted exponents against pixels: wall {_fmt(fit_exponent([r['pixels'] for r in sim], [r['wall_s'] for r in sim]))}, "
               f"RSS {_fmt(fit_exponent([r['pixels'] for r in sim], [r['rss_mb'] for r in sim]))}.", ""]
     img = [r for r in rows if r["part"] == "images"]
     if img:
-        L += ["## build against image size (4 views, default model, draft, fixed steps, "
-              f"anchors: {img[0].get('anchors', 'default')})", "",
-              "| px | Mpx | --memory-gb | rc | wall s | load s | train s | extract s | peak RSS MiB | DEM grid | MAE GSD | machine load |",
-              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|"]
+        L += _section("build against image size (4 views, default model, draft, fixed steps, "
+                      f"anchors: {img[0].get('anchors', 'default')})",
+                      "| px | Mpx | --memory-gb | rc | wall s | load s | train s | extract s | peak RSS MiB | DEM grid | "
+                      "MAE GSD | machine load |", "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|")
         for r in img:
             t = r["timings"] or {}
             L.append(f"| {r['px']} | {r['pixels'] / 1e6:.1f} | {r['memory_gb'] or 'default'} | {r['rc']} | {r['wall_s']:.1f} | "
@@ -268,10 +273,10 @@ def write_markdown(doc: dict, path: Path) -> None:
               + f", peak RSS {_fmt(fit_exponent(px, [r['rss_mb'] for r in d]))}.", ""]
     til = [r for r in rows if r["part"] == "tiles"]
     if til:
-        L += ["## a site of 16 tiles (`large` preset, 700 x 700 m, 4 pushbroom views of "
-              f"{til[0]['px']} px; 4 x 4 tiles of 175 m + 25 m overlap; {til[0]['iters']} steps per tile)", "",
-              "| run | rc | wall s | peak RSS MiB (main / largest child) | mosaic MAE m | MAE GSD | worst seam RMS GSD | machine load |",
-              "|---|---:|---:|---|---:|---:|---:|---|"]
+        L += _section("a site of 16 tiles (`large` preset, 700 x 700 m, 4 pushbroom views of "
+                      f"{til[0]['px']} px; 4 x 4 tiles of 175 m + 25 m overlap; {til[0]['iters']} steps per tile)",
+                      "| run | rc | wall s | peak RSS MiB (main / largest child) | mosaic MAE m | MAE GSD | worst seam RMS GSD | "
+                      "machine load |", "|---|---:|---:|---|---:|---:|---:|---|")
         for r in til:
             L.append(f"| {r['mode']} | {r['rc']} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} / {r['rss_children_mb']:.0f} | "
                      f"{_fmt(r['mae_m'], '.3f')} | {_fmt(r['mae_gsd'])} | {_fmt(r['seam_rms_max_gsd'])} | {r['load'][0]} |")

@@ -108,11 +108,12 @@ def _peak_rss_mb(ds: Path, out: Path, memory_gb: float) -> float:
 
 
 def test_build_memory_does_not_scale_with_image_area(small, tmp_path):
-    """3 views of 192 px and of 960 px (25 x the pixels): with a 20 MB ray budget the peak RSS
-    grows by far less than the 170 MB the larger images' stored rays take; without the budget
-    (stored rays) it does grow by that much, so the check can fail."""
+    """3 views of 192 px and of 1536 px (64 x the pixels): with a 20 MB ray budget the peak RSS
+    grows by far less than the 450 MB the larger images' stored rays take (more than the build's
+    other peaks, which would hide a smaller difference); without the budget (stored rays) it does
+    grow by that much, so the check can fail."""
     lo = upscale_dataset(small, tmp_path / "lo", 8, scale_gsd=False)
-    hi = upscale_dataset(small, tmp_path / "hi", 40, scale_gsd=False)
+    hi = upscale_dataset(small, tmp_path / "hi", 64, scale_gsd=False)
     budget = 0.02
     rss_lo = _peak_rss_mb(lo, tmp_path / "b_lo", budget)
     rss_hi = _peak_rss_mb(hi, tmp_path / "b_hi", budget)

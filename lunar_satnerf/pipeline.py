@@ -146,6 +146,9 @@ class BuildOptions:
     allow_outside_paths: bool = False
     #: longest wall time between two training checkpoints, seconds
     checkpoint_seconds: float = CHECKPOINT_SECONDS
+    #: memory budget of the training rays, GiB (``--memory-gb``; None: a quarter of the machine's, at most 1 GiB):
+    #: beyond it rays are cast per batch from pixel indices (:mod:`lunar_satnerf.pixelsource`)
+    memory_gb: float | None = None
     #: extra field configuration, e.g. ``{"batch_rays": 2048}`` (``lunar_satnerf.config``)
     overrides: dict = field(default_factory=dict)
 
@@ -154,11 +157,11 @@ class BuildOptions:
 # input checks
 
 
-def _scene_points(ds: Dataset, n: int = 5) -> np.ndarray:
-    """Body-fixed points on an ``n x n`` grid over the scene at mid-altitude."""
+def _scene_points(ds: Dataset, n: int = 5, bounds=None) -> np.ndarray:
+    """Body-fixed points on an ``n x n`` grid over the scene (or the box ``bounds``) at mid-altitude."""
     from cameras import lonlat_to_xyz
 
-    e0, e1, n0, n1 = ds.local_bounds()
+    e0, e1, n0, n1 = ds.local_bounds() if bounds is None else bounds
     ee, nn = np.meshgrid(np.linspace(e0, e1, n), np.linspace(n0, n1, n))
     h = 0.5 * (ds.altitude_range[0] + ds.altitude_range[1])
     frame = ds.frame
@@ -300,6 +303,9 @@ def _check_options(opts: BuildOptions) -> None:
     k = opts.lola_holdout
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
         raise ConfigError(f"--lola-holdout must be an integer >= 0 (every k-th track held out; 0 for none), got {k!r}")
+    if opts.memory_gb is not None and (isinstance(opts.memory_gb, bool) or not isinstance(opts.memory_gb, (int, float))
+                                       or not (math.isfinite(opts.memory_gb) and opts.memory_gb > 0)):
+        raise ConfigError(f"--memory-gb must be a positive number of GiB, got {opts.memory_gb!r}")
     if not (isinstance(opts.checkpoint_seconds, (int, float)) and opts.checkpoint_seconds > 0):
         raise ConfigError(f"--checkpoint-interval must be a positive number of seconds, got {opts.checkpoint_seconds!r}")
 
@@ -785,7 +791,7 @@ def _train(work_dir: Path, dirs: _BuildDirs, opts: BuildOptions, fingerprint: st
         work_dir, model, max_seconds=opts.max_seconds, iters=opts.iters, seed=int(opts.seed),
         quality=opts.quality, anchors=opts.anchors, progress=progress, checkpoint=ckpt,
         resume=ckpt if opts.resume else None, callback=_Callbacks(share, None if progress else _TrainingLog()),
-        checkpoint_seconds=opts.checkpoint_seconds, fingerprint=fingerprint,
+        checkpoint_seconds=opts.checkpoint_seconds, fingerprint=fingerprint, memory_gb=opts.memory_gb,
         **({} if opts.resume else dict(opts.overrides)))
 
 

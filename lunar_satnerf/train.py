@@ -622,14 +622,17 @@ def _config(model, quality, seed, iters, state, overrides) -> FieldConfig:
     return cfg.with_changes(iters=int(iters)) if iters is not None else cfg
 
 
-def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint, poses=None) -> tuple:
-    """The field to train (new, or from ``state``), its optimiser, generator and ray source."""
+def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint, poses=None, memory_gb=None) -> tuple:
+    """The field to train (new, or from ``state``), its optimiser, generator and ray source (the
+    rays stored, or cast per batch where they would not fit ``memory_gb``:
+    :mod:`lunar_satnerf.pixelsource`)."""
+    from .pixelsource import WindowedRays, choose_rays
     from .rays import SceneNormalization, dataset_rays
 
     norm = SceneNormalization.from_dataset(ds)
     train_idx = ds.split_indices("train")
-    rays = dataset_rays(ds, norm, train_idx, max_rays_per_image=cfg.train.max_rays_per_image or None,
-                        seed=cfg.seed)
+    rays = choose_rays(ds, norm, train_idx, memory_gb, cfg.train.max_rays_per_image or None, cfg.seed)
+    windowed = isinstance(rays, WindowedRays)
     scene = SceneInfo(normalization=norm, n_images=len(ds.images), sun=rays.sun,
                       effects=tuple(ds.effects) if "effects" in ds.manifest else None,
                       reflectance=ds.reflectance, image_names=tuple(r.name for r in ds.images),
@@ -639,7 +642,7 @@ def _setup(ds, dataset_dir, cfg: FieldConfig, state, dev, fingerprint, poses=Non
     field_._dataset = ds
     field_.fingerprint = fingerprint
     net = field_.model
-    if net.lateral_bounds is not None:  # the model learns beyond the bounds: the rays of all it covers
+    if net.lateral_bounds is not None and not windowed:  # it learns beyond the bounds: the rays of all it covers
         rays = dataset_rays(ds, norm, train_idx, intensity_scale=rays.intensity_scale,
                             max_rays_per_image=cfg.train.max_rays_per_image or None, seed=cfg.seed,
                             lateral=net.lateral_bounds)
@@ -671,7 +674,8 @@ def _field_to_train(state, cfg: FieldConfig, scene: SceneInfo, ds, dataset_dir, 
     occ = None
     if net.uses_occupancy():
         lo, hi = scene.box
-        step = float(torch.mean(rays.far - rays.near)) / cfg.sampling.n_coarse
+        seg = rays.mean_segment() if hasattr(rays, "mean_segment") else float(torch.mean(rays.far - rays.near))
+        step = seg / cfg.sampling.n_coarse
         occ = OccupancyGrid(lo, hi, cfg.sampling.occupancy_resolution, cfg.sampling.occupancy_threshold,
                             max(step, 1e-9)).to(dev)
     return TrainedField(net, cfg, scene, dataset_dir=dataset_dir, occupancy=occ)
@@ -680,10 +684,14 @@ def _field_to_train(state, cfg: FieldConfig, scene: SceneInfo, ds, dataset_dir, 
 def _ray_source(field_: TrainedField, ds, norm, rays, poses, state, dev):
     """The training rays: cast once (:class:`~lunar_satnerf.raysource.StoredRays`), or with pose
     refinement rebuilt each batch through the learnable corrections (``field_.corrections``)."""
+    from .pixelsource import WindowedRays
     from .raysource import CorrectedRays, StoredRays
 
     if poses is None:
-        return StoredRays(rays, dev)
+        return rays if isinstance(rays, WindowedRays) else StoredRays(rays, dev)
+    if isinstance(rays, WindowedRays):
+        raise ConfigError("pose refinement needs the training rays stored, and they exceed the memory budget; "
+                          "raise --memory-gb, or refine on fewer or smaller images")
     from .pointing import build_corrections
 
     cams = [ds.load_camera(i) for i in range(len(ds.images))]
@@ -812,7 +820,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
                 iters: int | None = None, seed: int = 0, quality: str | None = None, anchors=None,
                 progress: bool | None = None, callback: Callable | None = None, checkpoint=None, resume=None,
                 device=None, checkpoint_seconds: float = CHECKPOINT_SECONDS, fingerprint: str | None = None,
-                poses=None, clock: str = "wall", **overrides) -> TrainedField:
+                poses=None, clock: str = "wall", memory_gb: float | None = None, **overrides) -> TrainedField:
     """Train a field on the dataset directory ``dataset_dir``.
 
     Parameters
@@ -866,6 +874,10 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
         What ``max_seconds`` and ``seconds`` count (:data:`CLOCKS`): ``"wall"`` (default), or
         ``"cpu"``, the process's CPU time, a budget that does not shrink when other programs
         share the cores (with one torch thread about what the wall time of a quiet machine is).
+    memory_gb:
+        Budget of the training rays, GiB (None: a quarter of the machine's memory, at most 1 GiB): within it every
+        ray is cast once and stored; beyond it only the pixel values are kept and each batch's rays
+        are cast from its pixels (:mod:`lunar_satnerf.pixelsource`).
     **overrides:
         Flat configuration changes (:func:`lunar_satnerf.config.make_config`), e.g.
         ``kind="hash"``, ``hidden=64``, ``batch_rays=2048``, ``shading="lunar-lambert"``.
@@ -908,7 +920,7 @@ def train_field(dataset_dir, model: str | None = None, *, max_seconds: float | N
                               "--anchors to continue it, or build without --resume")
     cfg = _config(model, quality, seed, iters, state, overrides)
     poses = _pose_options(poses, state, resume)
-    field_, opt, gen, source = _setup(ds, dataset_dir, cfg, state, dev, fingerprint, poses)
+    field_, opt, gen, source = _setup(ds, dataset_dir, cfg, state, dev, fingerprint, poses, memory_gb)
     resumed = state is not None
     total_iters = cfg.train.iters if (iters is not None or max_seconds is None or resumed) else None
     run = _Run(field_, opt, gen, source, total_iters, max_seconds, checkpoint=None if checkpoint is None else

@@ -1,0 +1,377 @@
+"""How cost grows with the work: image size, tiles, workers -> docs/benchmarks/scale.md (+ JSON, PNG).
+
+Parts (``--parts``, each saves its rows into ``docs/benchmarks/scale.json``, replacing that part's
+earlier rows; the Markdown is rewritten from all rows, so parts can run at different times):
+
+``simulate``
+    ``lunar-dem simulate --preset small`` with 4 views of 128, 256 and 512 px: wall time and peak
+    RSS against the pixel count.
+``images``
+    ``lunar-dem build`` (the default model, ``--quality draft``, ``--iters`` fixed steps) on 4
+    views of 512 ... 4096 px: the 256 px ``small`` views enlarged by whole factors
+    (:func:`lunar_satnerf.scene.upscale.upscale_dataset`: every pixel repeated, the pinhole
+    intrinsics scaled; ``gsd_m`` and so the DEM grid kept, so that only the images grow), with the default
+    ``--memory-gb`` (past it rays are cast per batch from pixel indices), and 2048 px
+    (``--stored-factor``) once more with a budget that stores every ray. Peak RSS of the build process and the
+    report's stage times (load, train, extract).
+``tiles``
+    the ``large`` preset (700 x 700 m, 4 pushbroom views of 384 px) built untiled and as 4 x 4
+    tiles (``--tile-size 175 --tile-overlap 25``, the same ``--iters`` per tile) with 1 and 2
+    local workers and once through a ``dask scheduler`` + ``dask worker`` started here: wall
+    time, peak RSS, seam RMS in every overlap, the mosaic's MAE against the truth.
+
+Fitted exponents are least-squares slopes of log(cost) against log(pixels). The 20 x 20 km
+estimate scales the measured per-tile costs (training per step, extraction per DEM cell, the
+per-tile overhead) to 1 km tiles at 1 m posting.
+
+Every measured process runs with ``nice -n 19``, one BLAS/torch thread per process; the machine
+is shared (its load is recorded beside each part). Run from the repository root:
+``.venv/bin/python benchmarks/bench_scale.py`` (``--parts images`` etc.; ``--quick`` for a small
+smoke run into a temporary folder, writing nothing under docs/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+PARTS = ("simulate", "images", "tiles")
+#: the tile site: 4 x 4 tiles of the large preset
+TILE_ARGS = ["--tile-size", "175", "--tile-overlap", "25"]
+#: a 20 x 20 km site at 1 m posting, cut into tiles of this core side (m) and overlap (m)
+PAPER_SITE_M, PAPER_POSTING_M, PAPER_TILE_M, PAPER_OVERLAP_M = 20000.0, 1.0, 1000.0, 50.0
+
+_CHILD = """
+import json, resource, sys, time
+from cli.main import main
+t = time.perf_counter()
+rc = main(sys.argv[1:])
+wall = time.perf_counter() - t
+print(json.dumps({"rc": rc, "wall_s": wall, "rss_self_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "rss_children_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
+"""
+
+
+def _env() -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1"}
+
+
+def run_cli(argv: list) -> dict:
+    """``lunar-dem ARGV`` in a niced child process: its rc, wall seconds and peak RSS (MiB)."""
+    res = subprocess.run(["nice", "-n", "19", sys.executable, "-c", _CHILD, *map(str, argv)], env=_env(),
+                         capture_output=True, text=True)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{\"rc\"")]
+    if not lines:
+        raise RuntimeError(f"lunar-dem {' '.join(map(str, argv))} gave no result: {res.stderr[-3000:]}")
+    return json.loads(lines[-1])
+
+
+def loadavg() -> list:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def fit_exponent(x, y) -> float | None:
+    """Slope of log y against log x (None with fewer than 2 points)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = (x > 0) & (y > 0)
+    if ok.sum() < 2:
+        return None
+    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# parts
+
+
+def part_simulate(work: Path, sizes, emit) -> None:
+    for px in sizes:
+        out = work / f"sim_{px}"
+        r = run_cli(["simulate", "--preset", "small", "--out", out, "--views", 4, "--size", px, "-q"])
+        emit({"part": "simulate", "px": px, "views": 4, "pixels": 4 * px * px, "wall_s": r["wall_s"],
+              "rss_mb": r["rss_self_mb"], "rc": r["rc"], "load": loadavg()})
+        print(f"simulate {px} px: {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB", flush=True)
+
+
+def _simulated(folder: Path, preset: str, px: int) -> Path:
+    """A 4-view dataset of ``preset`` at ``px`` in ``folder`` (simulated unless already there)."""
+    if not (folder / "scene.json").is_file():
+        r = run_cli(["simulate", "--preset", preset, "--out", folder, "--views", 4, "--size", px, "-q"])
+        if r["rc"] != 0:
+            raise RuntimeError(f"lunar-dem simulate --preset {preset} --size {px} failed")
+    return folder
+
+
+def _build_row(part: str, r: dict, out: Path, **extra) -> dict:
+    rep = json.loads((out / "report.json").read_text()) if (out / "report.json").is_file() else {}
+    truth = rep.get("truth") or {}
+    return {"part": part, **extra, "rc": r["rc"], "wall_s": r["wall_s"], "rss_mb": r["rss_self_mb"],
+            "rss_children_mb": r["rss_children_mb"], "timings": rep.get("timings"), "mae_m": truth.get("mae"),
+            "mae_gsd": truth.get("mae_gsd"), "seams": rep.get("seams"), "seams_unaligned": rep.get("seams_unaligned"), "seam_rms_max_gsd": rep.get("seam_rms_max_gsd"),
+            "tiles": [{k: t.get(k) for k in ("name", "status", "seconds", "iters", "timings", "bounds")}
+                      for t in (rep.get("tiles") or {}).get("items", [])],
+            "grid_shape": (rep.get("grid") or {}).get("shape"), "posting_m": rep.get("posting_m"), "load": loadavg()}
+
+
+def part_images(work: Path, base_px: int, factors, iters: int, emit, stored_factor: int, anchors: str | None) -> None:
+    from lunar_satnerf.scene.upscale import upscale_dataset
+
+    base = _simulated(work / f"img_base_{base_px}", "small", base_px)
+    runs = [(f, None) for f in factors] + [(stored_factor, 64.0)]
+    for f, mem in runs:
+        ds = work / f"img_{base_px * f}"
+        if not ds.exists():
+            upscale_dataset(base, ds, f, scale_gsd=False)
+        out = work / f"img_build_{base_px * f}_{mem}"
+        shutil.rmtree(out, ignore_errors=True)
+        argv = ["build", ds, "--out", out, "--quality", "draft", "--iters", iters, "-q"]
+        if anchors is not None:
+            argv += ["--anchors", anchors]
+        if mem is not None:
+            argv += ["--memory-gb", mem]
+        r = run_cli(argv)
+        px = base_px * f
+        row = _build_row("images", r, out, px=px, views=4, pixels=4 * px * px, memory_gb=mem, iters=iters,
+                         anchors=anchors or "default")
+        emit(row)
+        print(f"build 4 x {px} px (memory {mem or 'default'}): rc {r['rc']}, {r['wall_s']:.1f} s, "
+              f"{r['rss_self_mb']:.0f} MiB, timings {row['timings']}", flush=True)
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def _start_scheduler(work: Path):
+    sched_file = work / "scheduler.json"
+    sched_file.unlink(missing_ok=True)
+    sched = subprocess.Popen(["nice", "-n", "19", sys.executable, "-m", "distributed.cli.dask_scheduler",
+                              "--scheduler-file", str(sched_file), "--no-dashboard", "--host", "127.0.0.1"],
+                             env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    for _ in range(300):
+        if sched_file.is_file() and json.loads(sched_file.read_text() or "{}").get("address"):
+            break
+        time.sleep(0.1)
+    address = json.loads(sched_file.read_text())["address"]
+    worker = subprocess.Popen(["nice", "-n", "19", sys.executable, "-m", "distributed.cli.dask_worker", address,
+                               "--nthreads", "1", "--no-dashboard"], env=_env(), stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    return address, [worker, sched]
+
+
+def part_tiles(work: Path, px: int, iters: int, modes, emit) -> None:
+    site = _simulated(work / f"site_{px}", "large", px)
+    for mode in modes:
+        out = work / f"tiles_{mode}"
+        shutil.rmtree(out, ignore_errors=True)
+        argv = ["build", site, "--out", out, "--quality", "draft", "--iters", iters, "-q"]
+        procs = []
+        if mode == "untiled":
+            pass
+        elif mode == "scheduler":
+            address, procs = _start_scheduler(work)
+            argv += [*TILE_ARGS, "--scheduler", address]
+        else:
+            argv += [*TILE_ARGS, "--workers", mode.split("-")[0]]
+        try:
+            r = run_cli(argv)
+        finally:
+            for p in procs:
+                p.terminate()
+                p.wait(timeout=60)
+        row = _build_row("tiles", r, out, mode=mode, px=px, iters=iters)
+        emit(row)
+        print(f"site {mode}: rc {r['rc']}, {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB (children "
+              f"{r['rss_children_mb']:.0f}), MAE {row['mae_m']}, seam max {row['seam_rms_max_gsd']} GSD", flush=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# the report
+
+
+def _fmt(v, spec=".2f"):
+    return "-" if v is None else format(v, spec)
+
+
+def paper_estimate(rows: list) -> dict | None:
+    """The 20 x 20 km estimate from the tiled rows (module docstring)."""
+    tiled = sorted((r for r in rows if r["part"] == "tiles" and r["mode"] != "untiled" and r["tiles"]),
+                   key=lambda r: r["mode"] != "1-worker")  # one worker's tiles had the cores to themselves
+    if not tiled:
+        return None
+    r = tiled[0]
+    done = [t for t in r["tiles"] if t["timings"]]
+    train_per_step = float(np.median([t["timings"]["train"] / max(1, t["iters"]) for t in done]))
+    posting = r["posting_m"]
+    # extraction = a + b cells, fitted over the tiles and the untiled build of the same site
+    cells = [(t["bounds"][1] - t["bounds"][0]) * (t["bounds"][3] - t["bounds"][2]) / posting ** 2 for t in done]
+    secs = [t["timings"]["extract"] for t in done]
+    for u in (u for u in rows if u["part"] == "tiles" and u["mode"] == "untiled" and u["timings"]):
+        cells.append(float(np.prod(u["grid_shape"])))
+        secs.append(u["timings"]["extract"])
+    b, a = np.polyfit(cells, secs, 1) if len(set(cells)) > 1 else (secs[-1] / cells[-1], 0.0)
+    extract_per_cell, extract_fixed = (float(b), float(a)) if b > 0 else (secs[-1] / cells[-1], 0.0)
+    overhead = float(np.median([t["seconds"] - sum(t["timings"].get(k, 0.0) for k in ("train", "extract"))
+                                for t in done])) + extract_fixed
+    n_side = math.ceil(PAPER_SITE_M / PAPER_TILE_M)
+    n_tiles = n_side * n_side
+    tile_cells = ((PAPER_TILE_M + PAPER_OVERLAP_M) / PAPER_POSTING_M) ** 2
+    from lunar_satnerf.config import make_config
+
+    steps = {q: make_config("surface", q).train.iters for q in ("draft", "standard")}
+    per_tile = {q: steps[q] * train_per_step + tile_cells * extract_per_cell + overhead for q in steps}
+    return {"from": r["mode"], "tiles": n_tiles, "tile_cells": tile_cells, "train_s_per_step": train_per_step,
+            "extract_s_per_cell": extract_per_cell, "overhead_s": overhead, "steps": steps, "per_tile_s": per_tile,
+            "wall_h": {q: {n: math.ceil(n_tiles / n) * per_tile[q] / 3600 for n in (1, 2, 16, 64, 400)}
+                       for q in per_tile}}
+
+
+def _section(title: str, header: str, align: str) -> list:
+    """A Markdown section's title and its table's first two lines."""
+    return [f"## {title}", "", header, align]
+
+
+def write_markdown(doc: dict, path: Path) -> None:
+    rows = doc["rows"]
+    L = ["# How cost grows: image size, tiles, workers", "",
+         "Written by `benchmarks/bench_scale.py` (issue 13); do not edit by hand. Machine: "
+         f"{doc.get('machine')}; every measured process niced and single-threaded, on a machine shared "
+         "with other engineers (the 1-minute load average is recorded beside each row).", ""]
+    sim = [r for r in rows if r["part"] == "simulate"]
+    if sim:
+        L += _section("simulate (4 views of the `small` preset)", "| px | Mpx (4 views) | wall s | peak RSS MiB | load |",
+                      "|---:|---:|---:|---:|---|")
+        L += [f"| {r['px']} | {r['pixels'] / 1e6:.2f} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} | {r['load'][0]} |" for r in sim]
+        L += ["", f"Fitted exponents against pixels: wall {_fmt(fit_exponent([r['pixels'] for r in sim], [r['wall_s'] for r in sim]))}, "
+              f"RSS {_fmt(fit_exponent([r['pixels'] for r in sim], [r['rss_mb'] for r in sim]))}.", ""]
+    img = [r for r in rows if r["part"] == "images"]
+    if img:
+        L += _section("build against image size (4 views, default model, draft, fixed steps, "
+                      f"anchors: {img[0].get('anchors', 'default')})",
+                      "| px | Mpx | --memory-gb | rc | wall s | load s | train s | extract s | peak RSS MiB | DEM grid | "
+                      "MAE GSD | machine load |", "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|")
+        for r in img:
+            t = r["timings"] or {}
+            L.append(f"| {r['px']} | {r['pixels'] / 1e6:.1f} | {r['memory_gb'] or 'default'} | {r['rc']} | {r['wall_s']:.1f} | "
+                     f"{_fmt(t.get('load'), '.1f')} | {_fmt(t.get('train'), '.1f')} | {_fmt(t.get('extract'), '.1f')} | "
+                     f"{r['rss_mb']:.0f} | {r['grid_shape']} | {_fmt(r['mae_gsd'])} | {r['load'][0]} |")
+        d = [r for r in img if r["memory_gb"] is None and r["timings"]]
+        px = [r["pixels"] for r in d]
+        L += ["", "Fitted exponents against pixels (default budget): "
+              + ", ".join(f"{k} {_fmt(fit_exponent(px, [r['timings'].get(k, 0) for r in d]))}" for k in ("load", "train", "extract"))
+              + f", peak RSS {_fmt(fit_exponent(px, [r['rss_mb'] for r in d]))}.", ""]
+    til = [r for r in rows if r["part"] == "tiles"]
+    if til:
+        L += _section("a site of 16 tiles (`large` preset, 700 x 700 m, 4 pushbroom views of "
+                      f"{til[0]['px']} px; 4 x 4 tiles of 175 m + 25 m overlap; {til[0]['iters']} steps per tile)",
+                      "| run | rc | wall s | peak RSS MiB (main / largest child) | mosaic MAE m | MAE GSD | worst seam RMS GSD | "
+                      "machine load |", "|---|---:|---:|---|---:|---:|---:|---|")
+        for r in til:
+            L.append(f"| {r['mode']} | {r['rc']} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} / {r['rss_children_mb']:.0f} | "
+                     f"{_fmt(r['mae_m'], '.3f')} | {_fmt(r['mae_gsd'])} | {_fmt(r['seam_rms_max_gsd'])} | {r['load'][0]} |")
+        one = next((r for r in til if r["mode"] == "1-worker"), None)
+        two = next((r for r in til if r["mode"] == "2-workers"), None)
+        if one and two:
+            L += ["", f"Speed-up of 2 local workers over 1: {one['wall_s'] / two['wall_s']:.2f} x (2 cores, shared)."]
+        first = next((r for r in til if r.get("seams")), None)
+        if first:
+            raw = {tuple(s["tiles"]): s for s in first.get("seams_unaligned") or []}
+            L += ["", f"Seams of the {first['mode']} run: RMS of the two tiles' DEM difference in each overlap after the "
+                  "tiles' joint vertical alignment (before it where recorded):", "",
+                  "| tiles | cells | mean m | RMS m | RMS GSD | before: mean m | RMS GSD |", "|---|---:|---:|---:|---:|---:|---:|"]
+            for s in first["seams"]:
+                b = raw.get(tuple(s["tiles"]))
+                L.append(f"| {s['tiles'][0]} / {s['tiles'][1]} | {s['n']} | {s['mean']:+.3f} | {s['rms']:.3f} | "
+                         f"{s['rms_gsd']:.2f} | {_fmt(b and b['mean'], '+.3f')} | {_fmt(b and b['rms_gsd'])} |")
+        L.append("")
+    est = paper_estimate(rows)
+    if est:
+        L += ["## paper estimate: a 20 x 20 km site at 1 m posting", "",
+              f"{est['tiles']} tiles of {PAPER_TILE_M:.0f} m (+{PAPER_OVERLAP_M:.0f} m overlap), "
+              f"{est['tile_cells'] / 1e6:.2f} M cells each. From the {est['from']} tiled run: training "
+              f"{est['train_s_per_step'] * 1e3:.0f} ms per step (the train stage over its steps; a fixed batch, so "
+              "independent of the tile's area, but it holds the tile's one-off anchor set-up - tie-point matching - "
+              "which more steps would spread), "
+              f"extraction {est['extract_s_per_cell'] * 1e6:.1f} us per DEM cell (a line through the tiles' and the untiled "
+              f"build's extraction times), {est['overhead_s']:.1f} s per tile otherwise (start, load, compare, write, "
+              "and the line's intercept). CPU only: no GPU was available to this task.", "",
+              "| quality (steps) | per tile s | 1 worker h | 2 | 16 | 64 | 400 |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for q, s in est["per_tile_s"].items():
+            w = est["wall_h"][q]
+            L.append(f"| {q} ({est['steps'][q]}) | {s:.0f} | " + " | ".join(f"{w[n]:.1f}" for n in (1, 2, 16, 64, 400)) + " |")
+        L += ["", "Assumptions, not measurements: that the preset's steps give a 1 km tile the accuracy they give an "
+              "untiled build of that size (the tiles above had far fewer steps), and that workers do not share "
+              "cores. Reading the images is in the per-tile overhead (each tile reads only its footprint windows)."]
+    path.write_text("\n".join(L) + "\n")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--parts", default=",".join(PARTS), help="comma-separated from " + ", ".join(PARTS))
+    p.add_argument("--work", default=None, help="scratch folder (default a temporary one)")
+    p.add_argument("--iters", type=int, default=100, help="training steps per build / per tile")
+    p.add_argument("--factors", default="2,4,8,16", help="image enlargement factors of the 256 px views")
+    p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler")
+    p.add_argument("--anchors", default=None, help="--anchors of the image-size builds (default: the model's)")
+    p.add_argument("--stored-factor", type=int, default=8, help="the enlargement also built with every ray stored")
+    p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
+    p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "scale.md"))
+    p.add_argument("--merge", nargs="*", default=[], metavar="JSON",
+                   help="take the parts measured into other runs' scale.json files (run at the same time "
+                        "in other --work folders), replacing those parts here, and rewrite the Markdown")
+    a = p.parse_args()
+    from machine_info import cpu_model
+
+    parts = [s for s in a.parts.split(",") if s] if not a.merge else []
+    work = Path(a.work or tempfile.mkdtemp(prefix="bench_scale_"))
+    work.mkdir(parents=True, exist_ok=True)
+    out_md = Path(a.out) if not a.quick else work / "scale.md"
+    out_json = out_md.with_suffix(".json")
+    doc = json.loads(out_json.read_text()) if out_json.is_file() else {"rows": []}
+    doc["machine"] = f"{cpu_model('unknown CPU')}, {os.cpu_count()} cores, {socket.gethostname()}"
+    factors = [int(v) for v in a.factors.split(",")]
+    for other in a.merge:
+        rows = json.loads(Path(other).read_text())["rows"]
+        got = {r["part"] for r in rows}
+        doc["rows"] = [r for r in doc["rows"] if r["part"] not in got] + rows
+        parts = [q for q in parts if q not in got]
+    def save() -> None:
+        out_json.write_text(json.dumps(doc, indent=1) + "\n")
+        write_markdown(doc, out_md)
+
+    for part in parts:
+        doc["rows"] = [r for r in doc["rows"] if r["part"] != part]
+
+        def emit(row):
+            doc["rows"].append(row)
+            save()
+
+        if part == "simulate":
+            part_simulate(work, [64, 128] if a.quick else [128, 256, 512], emit)
+        elif part == "images":
+            part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters, emit,
+                        stored_factor=a.stored_factor, anchors=a.anchors)
+        elif part == "tiles":
+            part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","), emit)
+        else:
+            raise SystemExit(f"unknown part {part!r}; use {', '.join(PARTS)}")
+    if a.merge:
+        save()
+    print(f"wrote {out_md}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    raise SystemExit(main())

@@ -18,7 +18,7 @@ from lunar_satnerf.surface.anchors import dataset_altimetry_datum
 
 from tests.lunar_satnerf.conftest import TINY
 from tests.lunar_satnerf.synthetic import make_dataset
-from tests.lunar_satnerf.test_surface_model import add_lola
+from tests.lunar_satnerf.models.test_surface_model import add_lola
 
 
 @pytest.mark.parametrize("activation,act", [("softplus", lambda v: np.logaddexp(0.0, v)),

@@ -18,7 +18,7 @@ from lunar_satnerf.render import RayBatch
 
 from tests.lunar_satnerf.conftest import TINY
 from tests.lunar_satnerf.synthetic import make_dataset
-from tests.lunar_satnerf.test_surface_model import add_lola
+from tests.lunar_satnerf.models.test_surface_model import add_lola
 
 F64 = {"atol": 1e-12, "rtol": 1e-10}
 

@@ -23,3 +23,15 @@ def tiny_dataset(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny():
     return dict(TINY)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One intra-op torch thread for a module's tests (the test machine is shared: runs stay fast
+    and steady); the caller's count is restored after."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -17,6 +17,9 @@ import numpy as np
 
 from cameras import MOON, LocalFrame, PinholeCamera
 from cameras.io import save_camera
+import json
+
+from dem.altimetry import AltimetryShots, write_plain_csv
 from lunar_satnerf.dataset import write_manifest
 from lunar_satnerf.imageio import write_image
 from lunar_satnerf.photometry import lunar_lambert, photometric_angles
@@ -141,4 +144,18 @@ def make_dataset(root, *, size: int = 32, views: int = 3, extent: float = 100.0,
         "effects": ["cast_shadows"] if shadows else [], "reflectance": "lunar-lambert",
         "images": entries, "notes": f"synthetic test scene extent={extent} relief={relief}",
     })
+    return root
+
+
+def write_shots(root, e, n, u):
+    """LOLA-like shots at local ``(e, n, u)`` metres, written as ``altimetry/lola.csv`` and listed
+    in the manifest of the dataset at ``root``; returns ``root``."""
+    root = Path(root)
+    m = json.loads((root / "scene.json").read_text())
+    frame = LocalFrame(m["site"]["lon"], m["site"]["lat"], 0.0)
+    lon, lat, h = frame.local_to_lonlat(np.c_[e, n, u])
+    (root / "altimetry").mkdir(exist_ok=True)
+    write_plain_csv(root / "altimetry" / "lola.csv", AltimetryShots(lon=lon, lat=lat, height_m=h))
+    m["altimetry"] = ["altimetry/lola.csv"]
+    write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
     return root

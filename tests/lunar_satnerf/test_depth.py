@@ -2,34 +2,20 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 import pytest
 import torch
 
-from cameras import LocalFrame
-from dem.altimetry import AltimetryShots, write_plain_csv
-from lunar_satnerf.dataset import load_dataset, write_manifest
+from lunar_satnerf.dataset import load_dataset
 from lunar_satnerf.depth import anchor_edges, anchor_rays, depth_loss
 from lunar_satnerf.errors import ConfigError
 from lunar_satnerf.rays import SceneNormalization
 
-from tests.lunar_satnerf.synthetic import make_dataset, terrain
+from tests.lunar_satnerf.synthetic import make_dataset, terrain, write_shots
 
 EXTENT, RELIEF = 100.0, 12.0
-
-
-def _with_shots(root, e, n, u):
-    m = json.loads((root / "scene.json").read_text())
-    frame = LocalFrame(m["site"]["lon"], m["site"]["lat"], 0.0)
-    lon, lat, h = frame.local_to_lonlat(np.c_[e, n, u])
-    (root / "altimetry").mkdir(exist_ok=True)
-    write_plain_csv(root / "altimetry" / "lola.csv", AltimetryShots(lon=lon, lat=lat, height_m=h))
-    m["altimetry"] = ["altimetry/lola.csv"]
-    write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
-    return root
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +25,7 @@ def shots_dataset(tmp_path_factory):
     n = np.array([0.0, -15.0, 5.0, 20.0, 0.0])
     u = terrain(e, n, EXTENT, RELIEF)
     u[4] = -40.0  # a shot below the slab: its depth lies outside every ray's segment
-    return _with_shots(root, e, n, u)
+    return write_shots(root, e, n, u)
 
 
 def test_anchor_rays_hit_their_shots(shots_dataset):
@@ -62,7 +48,7 @@ def test_anchor_rays_hit_their_shots(shots_dataset):
 
 def test_a_shot_no_camera_sees_is_counted_not_used(tmp_path):
     root = make_dataset(tmp_path / "ds", size=16, views=2)
-    _with_shots(root, np.array([0.0, 5000.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0]))
+    write_shots(root, np.array([0.0, 5000.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0]))
     ds = load_dataset(root)
     norm = SceneNormalization.from_dataset(ds)
     rays = anchor_rays(ds, norm, ("lola",), ds.split_indices("train"))

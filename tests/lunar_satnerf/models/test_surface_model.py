@@ -10,45 +10,29 @@ import numpy as np
 import pytest
 import torch
 
-from cameras import LocalFrame
-from dem.altimetry import AltimetryShots, write_plain_csv
 from lunar_satnerf import load_field, train_field
 from lunar_satnerf.config import describe_fields, make_config
 from lunar_satnerf.dataset import load_dataset, write_manifest
 from lunar_satnerf.errors import ConfigError
-from tests.lunar_satnerf.synthetic import make_dataset, terrain
+from tests.lunar_satnerf.synthetic import make_dataset, terrain, write_shots
 
 #: small settings so that each training run takes a second or two on 2 cores
 FAST = dict(batch_rays=256, surface_samples=6, march_steps=16, horizon_steps=24, ambient_cells=8, log_every=10)
 EXTENT, RELIEF = 100.0, 12.0
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine is shared: one intra-op thread keeps runs fast and steady."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def add_lola(root, n: int = 60, seed: int = 0, where=None):
     """Write LOLA-like shots of the synthetic terrain (exact heights) and list them in the manifest."""
-    m = json.loads((root / "scene.json").read_text())
     rng = np.random.default_rng(seed)
     if where is None:
         e = rng.uniform(-45, 45, n)
         nn = rng.uniform(-45, 45, n)
     else:
         e, nn = where
-    u = terrain(e, nn, EXTENT, RELIEF)
-    frame = LocalFrame(m["site"]["lon"], m["site"]["lat"], 0.0)
-    lon, lat, h = frame.local_to_lonlat(np.c_[e, nn, u])
-    (root / "altimetry").mkdir(exist_ok=True)
-    write_plain_csv(root / "altimetry" / "lola.csv", AltimetryShots(lon=lon, lat=lat, height_m=h))
-    m["altimetry"] = ["altimetry/lola.csv"]
-    write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
-    return root
+    return write_shots(root, e, nn, terrain(e, nn, EXTENT, RELIEF))
 
 
 def dem_errors(field, root, mask=None):

@@ -28,13 +28,7 @@ from lunar_satnerf.surface.visibility import (
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """The test machine is shared: one intra-op thread keeps runs fast and steady."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 BOX = (-1.0, 1.0, -1.0, 1.0)
 
 

@@ -158,8 +158,12 @@ def _heights(field_, bundle, out, norm, method: str):
 
 
 def render_grid(field_, grid=None, *, sun_direction=None, method: str | None = None, min_opacity: float = 0.5,
-                batch_rays: int = 16384, progress: bool = False) -> GridProducts:
+                batch_rays: int = 16384, progress: bool = False, uncertainty: bool = True) -> GridProducts:
     """All layers of :class:`GridProducts` on ``grid`` (default :func:`default_grid`).
+
+    ``uncertainty=False`` skips the model's own uncertainty layer (the surface model's Laplace
+    posterior, the costly part of a surface extraction); the layer is then the rendered depth's
+    spread.
 
     Parameters
     ----------
@@ -214,7 +218,7 @@ def render_grid(field_, grid=None, *, sun_direction=None, method: str | None = N
     finally:
         if bar is not None:
             bar.close()
-    own = field_.model.uncertainty_layer(field_, grid)
+    own = field_.model.uncertainty_layer(field_, grid) if uncertainty else None
     if own is not None:
         layers["uncertainty"] = np.asarray(own, dtype=np.float64).reshape(rows, cols)
     with np.errstate(invalid="ignore"):
@@ -231,6 +235,7 @@ def render_grid(field_, grid=None, *, sun_direction=None, method: str | None = N
 
 def extract_dem(field_, grid=None, *, method: str | None = None, min_opacity: float = 0.5,
                 batch_rays: int = 16384, progress: bool = False):
-    """The field's heights on ``grid`` as a :class:`dem.DEM` (see :func:`render_grid`)."""
+    """The field's heights on ``grid`` as a :class:`dem.DEM` (see :func:`render_grid`; the
+    uncertainty layer, which a DEM does not carry, is not computed)."""
     return render_grid(field_, grid, method=method, min_opacity=min_opacity, batch_rays=batch_rays,
-                       progress=progress).dem()
+                       progress=progress, uncertainty=False).dem()

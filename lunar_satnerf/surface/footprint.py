@@ -90,9 +90,8 @@ def view_footprint(dataset, norm, indices, *, margin: float = 0.5, nodes: int = 
     one search node wider, and at least the bounds plus 2 % (what the training rays of the
     bounds need).
 
-    >>> # doctest: +SKIP
-    >>> fp = view_footprint(ds, norm, ds.split_indices("train"))
-    >>> fp.box, int(fp.counts.max())
+    >>> fp = view_footprint(ds, norm, ds.split_indices("train"))  # doctest: +SKIP
+    >>> fp.box, int(fp.counts.max())  # doctest: +SKIP
     """
     e0, e1 = norm.east
     n0, n1 = norm.north

@@ -55,13 +55,16 @@ TILE_ARGS = ["--tile-size", "175", "--tile-overlap", "25"]
 #: a 20 x 20 km site at 1 m posting, cut into tiles of this core side (m) and overlap (m)
 PAPER_SITE_M, PAPER_POSTING_M, PAPER_TILE_M, PAPER_OVERLAP_M = 20000.0, 1.0, 1000.0, 50.0
 
+#: the child's own peak is /proc's VmHWM: getrusage's ru_maxrss survives fork + exec, so it would
+#: report this script's size at the fork whenever that is the larger
 _CHILD = """
-import json, resource, sys, time
+import json, re, resource, sys, time
 from cli.main import main
 t = time.perf_counter()
 rc = main(sys.argv[1:])
 wall = time.perf_counter() - t
-print(json.dumps({"rc": rc, "wall_s": wall, "rss_self_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+hwm_kb = int(re.search(r"VmHWM:\\s*(\\d+)", open("/proc/self/status").read()).group(1))
+print(json.dumps({"rc": rc, "wall_s": wall, "rss_self_mb": hwm_kb / 1024,
                   "rss_children_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
 """
 

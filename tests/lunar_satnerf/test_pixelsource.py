@@ -97,10 +97,12 @@ def test_budget_picks_the_path_and_thins_the_values(small):
 def _peak_rss_mb(ds: Path, out: Path, memory_gb: float) -> float:
     """Peak resident memory (MiB) of a child process running a 2-step build (LOLA anchors only: tie-point
     matching loads every training image whole, a cost of its own that would hide the rays')."""
-    code = ("import resource, sys; from cli.main import main; "
+    # VmHWM, not getrusage's ru_maxrss: Linux keeps ru_maxrss across fork + exec, so a child of a
+    # pytest worker that had grown to 1.3 GB reported 1.3 GB for every build (seen in CI).
+    code = ("import re, sys; from cli.main import main; "
             f"rc = main(['build', {str(ds)!r}, '--out', {str(out)!r}, '--model', 'snerf', '--quality', 'draft', "
             f"'--iters', '2', '-q', '--anchors', 'lola', '--memory-gb', '{memory_gb}']); "
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)")
+            "print(re.search(r'VmHWM:\\s*(\\d+)', open('/proc/self/status').read()).group(1)); sys.exit(rc)")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]

@@ -359,12 +359,31 @@ def datum_shifted_cameras(trained, cameras, shift_body) -> list:
 # the function
 
 
+#: the surface model's ``footprint_margin`` while poses are refined (unless overridden): the
+#: height field stays on the scene's bounds. Ground beyond them is mostly seen by one view, whose
+#: rays the field can then fit wherever the camera points: a 5-px bias on one of four views was
+#: left at 2.2 px with the default margin of 0.5, and corrected to 0.28 px with none.
+REFINE_FOOTPRINT_MARGIN = 0.0
+
+
+def _training_overrides(model, overrides) -> dict:
+    """``overrides`` with :data:`REFINE_FOOTPRINT_MARGIN` added where the model has that option."""
+    from .config import make_config
+    from .models.registry import DEFAULT_MODEL
+
+    out = dict(overrides or {})
+    if "footprint_margin" not in out and hasattr(make_config(model or DEFAULT_MODEL).options, "footprint_margin"):
+        out["footprint_margin"] = REFINE_FOOTPRINT_MARGIN
+    return out
+
+
 def _train(ds, options: RefineOptions, poses, model, quality, seed, iters, max_seconds, progress, overrides):
     from .train import train_field
 
     log.info("refining the camera pointing of %s through the %s model", ds.root, model or "default")
     trained = train_field(ds.root, model, iters=iters, max_seconds=max_seconds, seed=seed, quality=quality,
-                          anchors=options.anchors, poses=poses, progress=progress, **(overrides or {}))
+                          anchors=options.anchors, poses=poses, progress=progress,
+                          **_training_overrides(model, overrides))
     if trained.stop_signal is not None:
         raise Interrupted("interrupted while refining the poses; nothing was written", trained.stop_signal)
     return trained

@@ -44,8 +44,8 @@ from .activations import MLP
 from .encodings import PlanarGrid, UnitBox
 from .errors import ConfigError
 
-__all__ = ["TerrainBand", "terrain_band", "ProposalField", "ProposalSampler", "band_edges", "interlevel_loss",
-           "outer_measure"]
+__all__ = ["TerrainBand", "terrain_band", "plane_inside_slab", "PLANE_SLAB_MARGIN", "ProposalField", "ProposalSampler",
+           "band_edges", "interlevel_loss", "outer_measure"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -116,14 +116,55 @@ def _l1_plane(x: np.ndarray, y: np.ndarray, z: np.ndarray, iters: int = 30) -> t
     return coef, z - a @ coef
 
 
+#: share of the slab's thickness the anchors' plane keeps from the slab's top and bottom over the
+#: scene box (:func:`plane_inside_slab`)
+PLANE_SLAB_MARGIN = 0.1
+
+
+def plane_inside_slab(coef, centre_xy, box, slab, margin: float = PLANE_SLAB_MARGIN) -> tuple[float, float, float]:
+    """The plane ``(a, b, c)`` kept inside the slab over the lateral ``box`` ``(x0, x1, y0, y1)``.
+
+    The altitude range says the ground lies inside the slab, so a plane fitted to few anchors of
+    a small area (a tile) whose tilt carries it out of the slab at the box's corners is wrong
+    there: its height at ``centre_xy`` (the anchors' centroid) is clipped to the slab less
+    ``margin`` of its thickness on each side, and its tilt scaled down, about that point, until
+    the four corners are inside too. A plane already inside is returned unchanged.
+
+    >>> plane_inside_slab((0.0, 2.0, 0.0), (0.0, 0.0), (-1.0, 1.0, -1.0, 1.0), (-1.0, 1.0))
+    (0.0, 0.8, 0.0)
+    """
+    a, b, c = (float(v) for v in coef)
+    z_lo, z_hi = float(slab[0]), float(slab[1])
+    m = margin * (z_hi - z_lo)
+    lo, hi = z_lo + m, z_hi - m
+    cx, cy = (float(v) for v in centre_xy)
+    z0 = a + b * cx + c * cy
+    zc = min(max(z0, lo), hi)
+    scale = 1.0
+    for x in box[:2]:
+        for y in box[2:]:
+            dz = b * (float(x) - cx) + c * (float(y) - cy)
+            if zc + dz > hi:
+                scale = min(scale, (hi - zc) / dz)
+            elif zc + dz < lo:
+                scale = min(scale, (lo - zc) / dz)
+    if zc == z0 and scale == 1.0:
+        return a, b, c
+    b, c = b * scale, c * scale
+    return zc - b * cx - c * cy, b, c
+
+
 def terrain_band(points: np.ndarray | None, slab: tuple[float, float], *, gsd: float, margin_gsd: float = 3.0,
-                 spread_quantile: float = 0.98, spread_factor: float = 1.5, source: str = "lola") -> TerrainBand:
+                 spread_quantile: float = 0.98, spread_factor: float = 1.5, source: str = "lola",
+                 box=None) -> TerrainBand:
     """The band prior from anchor points ``(N, 3)`` (normalised) inside the slab ``(z_lo, z_hi)``.
 
     The plane is the least-absolute-deviations plane through the points (robust to the odd bad
-    shot); the half-width is ``spread_factor`` times the ``spread_quantile`` of the absolute
-    residuals plus ``margin_gsd`` GSDs (``gsd`` in normalised units), at most half the slab.
-    Without three finite points the band is the slab itself (plane at its middle).
+    shot), kept inside the slab over the lateral ``box`` ``(x0, x1, y0, y1)`` where one is given
+    (:func:`plane_inside_slab`); the half-width is ``spread_factor`` times the
+    ``spread_quantile`` of the absolute residuals plus ``margin_gsd`` GSDs (``gsd`` in
+    normalised units), at most half the slab. Without three finite points the band is the slab
+    itself (plane at its middle).
     """
     z_lo, z_hi = float(slab[0]), float(slab[1])
     if not z_hi > z_lo:
@@ -137,6 +178,8 @@ def terrain_band(points: np.ndarray | None, slab: tuple[float, float], *, gsd: f
     coef, resid = _l1_plane(pts[:, 0], pts[:, 1], pts[:, 2])
     spread = float(np.quantile(np.abs(resid), spread_quantile))
     w = min(spread_factor * spread + margin_gsd * float(gsd), half_slab)
+    if box is not None:
+        coef = plane_inside_slab(coef, pts[:, :2].mean(0), box, (z_lo, z_hi))
     return TerrainBand((float(coef[0]), float(coef[1]), float(coef[2])), max(w, 1e-6), source)
 
 

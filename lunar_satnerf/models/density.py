@@ -228,7 +228,8 @@ class DensityField(FieldModel):
         if points is None and len(self.anchor_rays):
             r = self.anchor_rays
             points, source = (r.origins + r.depth[:, None] * r.dirs).double().numpy(), "tiepoints"
-        return terrain_band(points, (z_lo, z_hi), gsd=gsd, source=source)
+        lo, hi = scene.box
+        return terrain_band(points, (z_lo, z_hi), gsd=gsd, source=source, box=(lo[0], hi[0], lo[1], hi[1]))
 
     def ground_offset(self, thickness: float) -> float:
         """How far above the anchors' plane the ground term's zero sits, normalised units: the

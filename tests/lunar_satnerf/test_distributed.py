@@ -172,10 +172,10 @@ def test_build_through_a_started_scheduler_and_worker(ds, tiled, tmp_path):
                 p.wait(timeout=30)
 
 
-@pytest.mark.xfail(strict=True, reason="regressed when the issue 14 and 15 branches merged: the mosaic of "
-                   "zero-overlap tiles has NaN cells; named in issue 13's note, fix before relying on it")
 def test_zero_overlap_leaves_no_gap_between_tiles(ds, tmp_path, local_client):
-    """Tiles that only touch: the mosaic has a value in every cell along their common edges."""
+    """Tiles that only touch: the mosaic has a value in every cell along their common edges, and
+    every tile's DEM is whole (a tile's few LOLA shots once fitted a plane so tilted that it left
+    the altitude slab at the tile's corner, whose cells then had no surface: plane_inside_slab)."""
     from lunar_satnerf import build
 
     report = build(ds, tmp_path / "b", model="snerf", quality="draft", iters=2, posting_m=0.25, progress=False,

@@ -11,7 +11,7 @@ import torch
 from lunar_satnerf.errors import ConfigError
 from lunar_satnerf.models.density import prior_median_depth
 from lunar_satnerf.proposal import (ProposalSampler, TerrainBand, band_edges, interlevel_loss, outer_measure,
-                                    terrain_band)
+                                    terrain_band, PLANE_SLAB_MARGIN)
 from lunar_satnerf.render import RayBatch, composite
 
 F64 = {"atol": 1e-12, "rtol": 1e-12}
@@ -98,6 +98,27 @@ def test_terrain_band_is_the_l1_plane_and_ignores_a_shot_kilometres_off():
     assert slab.plane == pytest.approx((0.05, 0.0, 0.0)) and slab.halfwidth == pytest.approx(0.25)
     with pytest.raises(ConfigError, match="z_lo < z_hi"):
         terrain_band(None, (0.3, 0.3), gsd=0.01)
+
+
+def test_a_plane_that_leaves_the_slab_in_the_box_is_tilted_back_inside_and_one_inside_is_kept():
+    """Three anchors near one corner of a tile whose fitted tilt reaches below the slab at the
+    opposite corner: the plane keeps its height at the anchors and every corner ends inside the
+    slab less its margin; the well-behaved plane of the test above is returned unchanged."""
+    box, slab = (-1.0, 1.0, -1.0, 1.0), (-0.2, 0.3)
+    xy = np.array([[0.8, 0.8], [0.9, 0.8], [0.8, 0.9], [0.9, 0.9]])
+    z = 0.1 + 0.5 * (xy[:, 0] - 0.85) + 0.5 * (xy[:, 1] - 0.85)
+    band = terrain_band(np.c_[xy, z], slab, gsd=0.01, box=box)
+    a, b, c = band.plane
+    assert a + b * 0.85 + c * 0.85 == pytest.approx(0.1, abs=1e-9)
+    m = PLANE_SLAB_MARGIN * 0.5
+    corners = [a + b * x + c * y for x in box[:2] for y in box[2:]]
+    assert min(corners) == pytest.approx(slab[0] + m, abs=1e-9) and max(corners) <= slab[1] - m + 1e-12
+    unclipped = terrain_band(np.c_[xy, z], slab, gsd=0.01)
+    assert min(unclipped.height(torch.tensor([[-1.0, -1.0]]))) < slab[0]  # without the box it leaves the slab
+    g = np.random.default_rng(0)
+    xy2 = g.uniform(-0.8, 0.8, (200, 2))
+    z2 = 0.05 + 0.1 * xy2[:, 0] - 0.04 * xy2[:, 1]
+    assert terrain_band(np.c_[xy2, z2], slab, gsd=0.01, box=box).plane == terrain_band(np.c_[xy2, z2], slab, gsd=0.01).plane
 
 
 def test_outer_measure_and_interlevel_loss_hand_worked():

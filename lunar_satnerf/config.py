@@ -148,9 +148,13 @@ class TrainConfig:
     grad_clip: float = _f(0.0, "clip the gradient norm to this value (0: off)", ge=0)
     distortion_weight: float = _f(0.0, "weight of the mip-NeRF 360 distortion loss, which gathers each ray's "
                                         "rendering weights into one compact interval (0: off)", ge=0)
-    log_every: int = _f(25, "steps between history records / progress-bar updates", ge=1)
     checkpoint_every: int = _f(500, "steps between checkpoints (when a checkpoint path is given)", ge=1)
     max_rays_per_image: int = _f(0, "use at most this many random pixels of each image (0: all)", ge=0)
+
+
+#: options older checkpoints carry that no longer exist, per section; reading one ignores them
+#: (``log_every``: history records follow the budget, :data:`lunar_satnerf.train.HISTORY_RECORDS`)
+RETIRED_OPTIONS = {"train": ("log_every",)}
 
 
 @dataclass(frozen=True)
@@ -281,7 +285,7 @@ class FieldConfig:
             kwargs = {}
             for name in SECTIONS:
                 sec_cls = opts_cls if name == "options" else _SECTION_CLASSES[name]
-                vals = dict(d.get(name, {}))
+                vals = {k: v for k, v in dict(d.get(name, {})).items() if k not in RETIRED_OPTIONS.get(name, ())}
                 known = {f.name: f for f in dataclasses.fields(sec_cls)}
                 unknown = sorted(set(vals) - set(known))
                 if unknown:

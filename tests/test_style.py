@@ -8,11 +8,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LIBRARY = ("cameras", "dem", "lunar_satnerf", "cli")
-#: private names still imported by tests of modules another engineer is changing (issue 17:
-#: they are to be tested through a public function or made public there); delete when gone
-KNOWN_PRIVATE = {
-    ("tests/lunar_satnerf/test_adjust.py", "lunar_satnerf.pipeline._adjusted_dataset"),
-}
 
 
 def _private(name: str) -> bool:
@@ -39,7 +34,7 @@ def problems(tests_dir: Path) -> list[str]:
                 if top in LIBRARY:
                     for a in node.names:
                         name = f"{node.module}.{a.name}"
-                        if _private(name) and (rel, name) not in KNOWN_PRIVATE:
+                        if _private(name):
                             out.append(f"{where} imports the private {name}")
             elif isinstance(node, ast.Import):
                 for a in node.names:

@@ -10,7 +10,7 @@ from tests.lunar_satnerf.synthetic import make_dataset
 TINY = {"hidden": 16, "layers": 2, "feature_dim": 8, "head_hidden": 8, "n_coarse": 8, "n_fine": 8,
         "batch_rays": 64, "pe_frequencies": 4, "rff_features": 16, "hash_levels": 4, "hash_log2_size": 12,
         "hash_max_resolution": 64, "planar_levels": 3, "planar_max_resolution": 32, "height_frequencies": 2,
-        "occupancy_resolution": (8, 8, 4), "log_every": 5, "solar_samples": 8, "eval_rays": 512,
+        "occupancy_resolution": (8, 8, 4), "solar_samples": 8, "eval_rays": 512,
         "lr_warmup": 0}
 
 

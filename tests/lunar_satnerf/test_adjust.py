@@ -99,7 +99,7 @@ def test_a_failed_write_leaves_nothing_then_the_adjusted_dataset_loads(tmp_path,
 
 
 def test_build_with_bundle_adjust_trains_on_the_corrected_cameras(tmp_path, tiny):
-    from lunar_satnerf.pipeline import _adjusted_dataset, build
+    from lunar_satnerf.pipeline import build
 
     ds = make_dataset(tmp_path / "ds", n=2, bias_px=10.0)
     before = _snapshot(ds)
@@ -117,8 +117,9 @@ def test_build_with_bundle_adjust_trains_on_the_corrected_cameras(tmp_path, tiny
     assert (out / "dem.tif").is_file() and json.loads((out / "report.json").read_text())["bundle_adjust"] == ba
     # on resume the adjusted folder exists: it is reused as it is, not adjusted again
     stamp = {p: p.stat().st_mtime_ns for p in trained_on.rglob("*")}
-    again_dir, again = _adjusted_dataset(load_dataset(ds), out.resolve(), False)
-    assert again_dir == trained_on and again == ba
+    again = build(ds, out, bundle_adjust=True, resume=True, iters=4, progress=False, posting_m=250.0)
+    assert Path(again["inputs"]["trained_on"]) == trained_on and again["bundle_adjust"] == ba
+    assert again["training"]["iters"] == 4
     assert {p: p.stat().st_mtime_ns for p in trained_on.rglob("*")} == stamp
 
 

@@ -147,7 +147,7 @@ def test_hard_cases_stay_finite_for_200_steps(case, tmp_path, tiny):
     to grazing Suns), ambient and beta are exercised; the learned visibility head and its solar
     correction by tests/lunar_satnerf/test_depth.py, the learned-shading path by the test above."""
     root = make_dataset(tmp_path / case, size=16, **{"views": 3, **HARD[case]})
-    over = dict(tiny, log_every=20, solar_fraction=0.5, batch_rays=32)
+    over = dict(tiny, solar_fraction=0.5, batch_rays=32)
     field = train_field(root, "satnerf", iters=200, progress=False, shading="lunar-lambert", **over)
     _finite_run(field)
     assert len(field.history) == 51 and field.model.visibility_mode == "geometric"  # step 1, then every 4

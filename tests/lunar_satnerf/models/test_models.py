@@ -144,6 +144,12 @@ def test_config_overrides_types_and_round_trip():
     assert cfg.sampling.occupancy_resolution == (8, 8, 4)
     back = FieldConfig.from_dict(cfg.to_dict())
     assert back == cfg
+    old = cfg.to_dict()
+    old["train"]["log_every"] = 25  # a retired option of older checkpoints is ignored, an unknown one is not
+    assert FieldConfig.from_dict(old) == cfg
+    old["train"]["log_evry"] = 25
+    with pytest.raises(ConfigError, match="unknown key 'log_evry'"):
+        FieldConfig.from_dict(old)
     with pytest.raises(ConfigError, match="did you mean hidden"):
         make_config("nerf", hiden=3)
     with pytest.raises(ConfigError, match="wants an integer"):

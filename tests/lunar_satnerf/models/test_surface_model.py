@@ -17,7 +17,7 @@ from lunar_satnerf.errors import ConfigError
 from tests.lunar_satnerf.synthetic import make_dataset, terrain, write_shots
 
 #: small settings so that each training run takes a second or two on 2 cores
-FAST = dict(batch_rays=256, surface_samples=6, march_steps=16, horizon_steps=24, ambient_cells=8, log_every=10)
+FAST = dict(batch_rays=256, surface_samples=6, march_steps=16, horizon_steps=24, ambient_cells=8)
 EXTENT, RELIEF = 100.0, 12.0
 
 
@@ -311,7 +311,7 @@ def test_checkpoint_resume_is_exact_with_scattered_light(tmp_path):
     m = json.loads((root / "scene.json").read_text())
     m["effects"] = ["cast_shadows", "secondary_illumination"]
     write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
-    kw = dict(progress=False, anchors=(), ambient_every=4, **{**FAST, "log_every": 2})
+    kw = dict(progress=False, anchors=(), ambient_every=4, **FAST)
     full = train_field(root, model="surface", iters=10, **kw)
     assert full.model.use_ambient and int(full.model.ambient_step) == 8
     ckpt = tmp_path / "ck.pt"

@@ -185,6 +185,11 @@ class DensityOptions:
     beta_nll_power: float = _f(0.5, "p of the beta-NLL weight (beta / beta_min)^(2p) of each pixel's uncertainty "
                                      "loss (satnerf; Seitzer et al. 2022 recommend 0.5; 0: Sat-NeRF's own loss, "
                                      "1: the images pull on the geometry as in the squared error)", ge=0, le=1)
+    photometric_loss: str = _f("mse", "the images' loss: squared error (mse) or Cauchy's c^2 log(1 + (r / c)^2) "
+                                      "(cauchy, robust: pixels the model cannot explain, such as cast shadows "
+                                      "for a model without a shadow term, pull less)", ("mse", "cauchy"))
+    cauchy_scale: float = _f(0.05, "scale c of the Cauchy loss, in the normalised intensity of the training rays",
+                             gt=0)
     image_embedding: int = _f(4, "size of the per-image embedding of the uncertainty head (satnerf)")
     normal_eps: float = _f(1e-6, "floor of the density-gradient norm when a normal is taken from it")
     shading_normal: str = _f("surface", "where a physically shaded model takes its normal: at each ray's "

@@ -411,6 +411,17 @@ class DensityField(FieldModel):
         """Per-sample channels (``"radiance"`` and the model's others) from trunk features."""
 
     # ---- losses ---------------------------------------------------------------------------
+    def photometric_loss(self, result, target: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """The mean squared error, or with ``photometric_loss="cauchy"`` the mean Cauchy loss
+        ``c^2 log(1 + (r / c)^2)`` (equal to r^2 for small residuals, growing only as log r^2
+        beyond ``c``); ``mse`` is reported either way."""
+        err2 = (result.channels["radiance"] - target) ** 2
+        mse = err2.mean()
+        if self.config.options.photometric_loss != "cauchy":
+            return mse, {"mse": mse.detach()}
+        c2 = float(self.config.options.cauchy_scale) ** 2
+        return (c2 * torch.log1p(err2 / c2)).mean(), {"mse": mse.detach()}
+
     def auxiliary_losses(self, ctx: LossContext) -> dict:
         """The interlevel loss of the proposal fields and the depth supervision of anchor rays."""
         return {**proposal_losses(self, ctx), **depth_supervision(self, ctx)}

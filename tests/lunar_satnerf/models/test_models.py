@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -240,7 +242,6 @@ def test_geometric_sun_visibility_is_the_transmittance_toward_the_sun(tiny):
 
 
 def test_satnerf_weighs_by_its_uncertainty_only_after_beta_start(tiny):
-    from types import SimpleNamespace
 
     target = torch.tensor([0.3, 0.2])
     err2 = torch.tensor([0.01, 0.16])
@@ -264,3 +265,21 @@ def test_satnerf_weighs_by_its_uncertainty_only_after_beta_start(tiny):
     rad = torch.tensor([0.2, 0.6], requires_grad=True)
     loss(1.0, 0.5, rad).backward()
     torch.testing.assert_close(rad.grad, 2 * (rad.detach() - target) / 2)
+
+
+def test_the_cauchy_loss_is_the_squared_error_for_small_residuals_and_logarithmic_beyond(tiny):
+    """Hand-worked: c = 0.05, residuals 0.001 and 0.5: c^2 log(1 + (r/c)^2) is 1e-6 (to 2e-4 relative)
+    and 0.0025 log 101; its gradient at 0.5 is 2 r / (1 + (r/c)^2), a hundredth of the squared
+    error's; ``mse`` is reported either way."""
+    target = torch.tensor([0.3, 0.1], dtype=torch.float64)
+    radiance = torch.tensor([0.301, 0.6], dtype=torch.float64, requires_grad=True)
+    res = SimpleNamespace(channels={"radiance": radiance})
+    mse_net = build_model(make_config("nerf", "draft", **tiny), _scene())
+    net = build_model(make_config("nerf", "draft", photometric_loss="cauchy", cauchy_scale=0.05, **tiny), _scene())
+    loss, terms = net.photometric_loss(res, target)
+    expect = 0.5 * (0.0025 * math.log1p((0.001 / 0.05) ** 2) + 0.0025 * math.log(101.0))
+    assert float(loss) == pytest.approx(expect, rel=1e-12)
+    assert 0.0025 * math.log1p((0.001 / 0.05) ** 2) == pytest.approx(1e-6, rel=2e-4)
+    assert float(terms["mse"]) == pytest.approx(float(mse_net.photometric_loss(res, target)[0]), rel=1e-12)
+    loss.backward()
+    assert float(radiance.grad[1]) == pytest.approx(0.5 * 2 * 0.5 / 101.0, rel=1e-9)

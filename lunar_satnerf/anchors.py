@@ -26,8 +26,8 @@ import numpy as np
 
 from .errors import ConfigError
 
-__all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_split", "holdout_tracks",
-           "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints"]
+__all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
+           "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints"]
 
 #: the anchors the models know, in their default order
 ANCHOR_NAMES = ("tiepoints", "lola")
@@ -99,6 +99,27 @@ def altimetry_shots(dataset, subset: str = "anchor") -> tuple[np.ndarray, np.nda
         lat.append(shots.lat[ok])
         hgt.append(shots.height_m[ok])
     return np.concatenate(lon), np.concatenate(lat), np.concatenate(hgt)
+
+
+def altimetry_shot_tracks(dataset, subset: str = "anchor") -> np.ndarray:
+    """Track of each shot :func:`altimetry_shots` returns for ``subset``, in the same order:
+    ``int64 (n,)`` numbered 0, 1, ... over the dataset's files (each file's tracks in time order,
+    :func:`_file_tracks`, offset by the tracks of the files before it)."""
+    if subset not in HOLDOUT_SUBSETS:
+        raise ConfigError(f"altimetry subset must be one of {', '.join(HOLDOUT_SUBSETS)}, got {subset!r}")
+    out, offset = [np.zeros(0, dtype=np.int64)], 0
+    for _, shots, held in altimetry_split(dataset):
+        if not len(shots):
+            continue
+        tracks = _file_tracks(shots)
+        ok = shots.usable()
+        if subset == "anchor":
+            ok &= ~held
+        elif subset == "holdout":
+            ok &= held
+        out.append(tracks[ok] + offset)
+        offset += int(tracks.max()) + 1
+    return np.concatenate(out)
 
 
 def holdout_tracks(dataset, every: int, seed: int) -> dict:

@@ -125,6 +125,10 @@ class SurfaceOptions:
     exposure: str = _f("auto", "per-image gain and offset: auto (on for real data, whose effects are not declared)",
                        ("auto", "on", "off"))
     lola_weight: float = _f(0.05, "weight of the LOLA anchor loss (mean pseudo-Huber of standardised residuals)", ge=0)
+    lola_track_sigma_m: float = _f(1.0, "radial error of each LOLA track, metres: every track's shots share a "
+                                        "height offset, learned under a Gaussian prior of this standard deviation "
+                                        "(LOLA's orbits after crossover adjustment: 0.5-1 m, Mazarico et al. 2012; "
+                                        "0: no per-track offsets)", ge=0)
     tiepoint_weight: float = _f(0.02, "weight of the tie-point anchor loss", ge=0)
     tiepoint_mode: str = _f("plane", "what tie points anchor: the datum and tilt of the surface (plane) or every "
                                      "point's height (points)", ("plane", "points"))
@@ -204,6 +208,10 @@ class SurfaceField(FieldModel):
         # the datum is set once (the LOLA median); the coarsest level carries any offset: a free
         # h0 would move the whole DEM by the optimiser's step times the scene's size
         self.height.h0.requires_grad_(False)
+        # a height offset per LOLA track (normalised units; empty without tracks or with the option off)
+        lola = next((a for a in anchors if a.kind == "lola"), None)
+        n_tracks = lola.n_tracks if lola is not None and opts.lola_track_sigma_m > 0 else 0
+        self.lola_track_offsets = nn.Parameter(torch.zeros(n_tracks))
         self.albedo_net = FeatureField(self.bounds, ares, features=opts.albedo_features, hidden=opts.albedo_hidden,
                                        seed=config.seed)
         # the albedo's upper bound: a multiple of the starting albedo (a buffer, so a saved field
@@ -552,7 +560,7 @@ class SurfaceField(FieldModel):
         for a in self.anchors:
             w = weights.get(a.kind, 0.0)
             if w > 0 and len(a):
-                out[f"anchor_{a.kind}"] = w * a.loss(hev)
+                out[f"anchor_{a.kind}"] = w * a.loss(hev, **self._track_terms(a))
         if self.reflectance == "auto" and self.opts.photometry_prior_weight > 0:
             fam = self.photometric_function()
             z = (self.photometry_theta - torch.tensor(fam.prior_mean)) / torch.tensor(fam.prior_sigma)
@@ -615,6 +623,12 @@ class SurfaceField(FieldModel):
         return {"model": self.reflectance, "learned": False, "parameters": params}
 
     # ---- anchors and products -------------------------------------------------------------
+    def _track_terms(self, anchors) -> dict:
+        """The per-track offsets and their prior for :meth:`HeightAnchors.loss` of ``anchors``."""
+        if anchors.kind != "lola" or anchors.track is None or not self.lola_track_offsets.numel():
+            return {}
+        return {"track_offsets": self.lola_track_offsets, "track_sigma": self.opts.lola_track_sigma_m / self.metres}
+
     @property
     def anchor_report(self) -> dict:
         """Per requested anchor: points used, residual statistics now (m), or why it is absent."""
@@ -626,6 +640,10 @@ class SurfaceField(FieldModel):
             entry = rep.setdefault(a.kind, {})
             entry.update(a.info)
             entry["residual_now"] = a.residual_stats(hev, self.metres)
+            if self._track_terms(a):
+                off = self.lola_track_offsets.detach().double().numpy() * self.metres
+                entry["track_offsets_m"] = {"tracks": int(off.size), "rms": float(np.sqrt(np.mean(off ** 2))),
+                                            "max_abs": float(np.max(np.abs(off)))}
         return rep
 
     def uncertainty_level(self) -> int:
@@ -739,6 +757,10 @@ class SurfaceField(FieldModel):
             self.albedo_net = FeatureField(saved, self.albedo_net.resolutions, features=self.opts.albedo_features,
                                            hidden=self.opts.albedo_hidden, seed=self.config.seed)
         self.reach = torch.zeros_like(state_dict[f"{prefix}reach"])
+        tkey = f"{prefix}lola_track_offsets"  # as many tracks as the saved field had (none before them)
+        state_dict.setdefault(tkey, torch.zeros(0))
+        if state_dict[tkey].shape != self.lola_track_offsets.shape:
+            self.lola_track_offsets = nn.Parameter(torch.zeros_like(state_dict[tkey]))
         for attr, key, extra in (("height", "height.pyramid.levels", 3), ("albedo_net", "albedo_net.levels", 1)):
             shapes = []
             i = 0

@@ -95,6 +95,9 @@ class HeightAnchors:
     systematic:
         ``"plane"`` mode: a systematic standard deviation (normalised units) added to each plane
         coefficient's, for errors common to all points that averaging does not remove.
+    track:
+        ``(N,)`` int64 track of each point (LOLA: 0, 1, ... over the dataset's tracks), or
+        ``None``; with it a per-track height offset may be learned (:meth:`loss`).
     """
 
     kind: str
@@ -105,27 +108,45 @@ class HeightAnchors:
     info: dict = field(default_factory=dict)
     mode: str = "points"
     systematic: float = 0.0
+    track: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.z.shape[0])
 
-    def standardized_residuals(self, field_) -> torch.Tensor:
-        """``r_k`` (see the module docstring), ``(N,)``, differentiable in the height field."""
+    @property
+    def n_tracks(self) -> int:
+        """``1 + max(track)`` (0 without tracks or points)."""
+        return int(self.track.max()) + 1 if self.track is not None and len(self) else 0
+
+    def standardized_residuals(self, field_, track_offsets: torch.Tensor | None = None) -> torch.Tensor:
+        """``r_k`` (see the module docstring), ``(N,)``, differentiable in the height field; the
+        point heights raised by ``track_offsets[track]`` (normalised units) where given."""
         s = field_(self.xy, order=1)
         slope2 = (s.hx * s.hx + s.hy * s.hy).detach()
         sig = torch.sqrt(self.sigma * self.sigma + slope2 * self.sigma_xy * self.sigma_xy)
         self._sigma_eff = sig
-        return (s.h - self.z) / sig
+        z = self.z if track_offsets is None or self.track is None else self.z + track_offsets[self.track]
+        return (s.h - z) / sig
 
-    def loss(self, field_) -> torch.Tensor:
+    def loss(self, field_, track_offsets: torch.Tensor | None = None, track_sigma: float = 0.0) -> torch.Tensor:
         """The anchor loss (0 for no anchors): the mean pseudo-Huber loss of the standardised
-        residuals (``mode="points"``), or the Mahalanobis norm of their plane (``"plane"``)."""
+        residuals (``mode="points"``), or the Mahalanobis norm of their plane (``"plane"``).
+
+        ``track_offsets`` ``(n_tracks,)``: a height offset per track (a LOLA track's radial
+        orbit error is common to its shots), learned under the Gaussian prior of standard
+        deviation ``track_sigma`` (normalised units): ``sum_t (offset_t / track_sigma)^2`` is
+        added over the point count, the anchors' negative log posterior up to a factor 2.
+        """
         if len(self) == 0:
             return torch.zeros((), dtype=self.z.dtype)
-        r = self.standardized_residuals(field_)
+        r = self.standardized_residuals(field_, track_offsets)
         if self.mode == "points" or len(self) < 3:
-            return pseudo_huber(r).mean()
-        return self.plane_loss(r)
+            out = pseudo_huber(r).mean()
+        else:
+            out = self.plane_loss(r)
+        if track_offsets is not None and self.track is not None and track_sigma > 0:
+            out = out + ((track_offsets / track_sigma) ** 2).sum() / len(self)
+        return out
 
     def plane_loss(self, r: torch.Tensor) -> torch.Tensor:
         """``beta^T (A^T W A) beta / 3`` of the weighted plane through standardised residuals ``r``."""
@@ -160,11 +181,11 @@ class HeightAnchors:
     def subset(self, mask) -> "HeightAnchors":
         m = torch.as_tensor(mask, dtype=torch.bool)
         return HeightAnchors(self.kind, self.xy[m], self.z[m], self.sigma[m], self.sigma_xy[m], dict(self.info),
-                             self.mode, self.systematic)
+                             self.mode, self.systematic, None if self.track is None else self.track[m])
 
 
 def _from_local(kind: str, enu: np.ndarray, sigma_m: np.ndarray, sigma_xy_m: np.ndarray, norm,
-                bounds_local, info: dict) -> HeightAnchors:
+                bounds_local, info: dict, track=None) -> HeightAnchors:
     enu = np.asarray(enu, dtype=np.float64).reshape(-1, 3)
     ok = np.all(np.isfinite(enu), axis=1) & np.isfinite(sigma_m) & (sigma_m > 0)
     info = dict(info)
@@ -181,7 +202,16 @@ def _from_local(kind: str, enu: np.ndarray, sigma_m: np.ndarray, sigma_xy_m: np.
     f32 = torch.float32
     return HeightAnchors(kind=kind, xy=torch.as_tensor(p[:, :2], dtype=f32), z=torch.as_tensor(p[:, 2], dtype=f32),
                          sigma=torch.as_tensor(np.asarray(sigma_m)[ok] / s, dtype=f32),
-                         sigma_xy=torch.as_tensor(np.asarray(sigma_xy_m)[ok] / s, dtype=f32), info=info)
+                         sigma_xy=torch.as_tensor(np.asarray(sigma_xy_m)[ok] / s, dtype=f32), info=info,
+                         track=_renumbered(track, ok))
+
+
+def _renumbered(track, keep) -> torch.Tensor | None:
+    """The kept points' tracks renumbered 0, 1, ... (in track order), or ``None``."""
+    if track is None:
+        return None
+    _, inv = np.unique(np.asarray(track, dtype=np.int64)[keep], return_inverse=True)
+    return torch.as_tensor(inv.reshape(-1), dtype=torch.int64)
 
 
 def _local_plane_residuals(enu: np.ndarray, k: int, scale_m: float) -> np.ndarray:
@@ -236,7 +266,8 @@ def flag_outliers(enu, *, floor_m: float, k: float = OUTLIER_K, neighbours: int 
 
 def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | None = None,
                  sigma_range_m: float = LOLA_RANGE_SIGMA_M, gsd_floor: float = 0.25,
-                 footprint_radius_m: float = LOLA_FOOTPRINT_RADIUS_M, outlier_floor_m: float = 1.0) -> HeightAnchors:
+                 footprint_radius_m: float = LOLA_FOOTPRINT_RADIUS_M, outlier_floor_m: float = 1.0,
+                 track=None) -> HeightAnchors:
     """LOLA shots ``(lon, lat, height above the reference sphere)`` as height anchors.
 
     Parameters
@@ -254,6 +285,9 @@ def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | 
         The smallest spread :func:`flag_outliers` assumes (with ``2 sigma``): shots more than
         ``OUTLIER_K`` times ``max(NMAD, floor)`` from their neighbours' plane are dropped and
         counted in ``info["flagged_outliers"]``.
+    track:
+        ``(N,)`` track of each shot (:func:`lunar_satnerf.anchors.altimetry_shot_tracks`), kept
+        for the per-track offsets of :meth:`HeightAnchors.loss`; ``None``: none.
     """
     lon = np.asarray(lon, dtype=np.float64).ravel()
     lat = np.asarray(lat, dtype=np.float64).ravel()
@@ -273,8 +307,10 @@ def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | 
     flagged = np.zeros(lon.size, dtype=bool)
     flagged[use] = flag_outliers(enu[use], floor_m=max(outlier_floor_m, 2.0 * sig))
     sigma[flagged] = np.nan                                # dropped by _from_local as invalid
+    if track is not None and np.asarray(track).shape != lon.shape:
+        raise ConfigError(f"LOLA track ids must have the shots' shape {lon.shape}, got {np.asarray(track).shape}")
     anc = _from_local("lola", enu, sigma, np.full(lon.size, float(footprint_radius_m)), norm, bounds_local,
-                      {"given": int(lon.size), "flagged_outliers": int(flagged.sum())})
+                      {"given": int(lon.size), "flagged_outliers": int(flagged.sum())}, track)
     anc.info["dropped_invalid"] -= int(flagged.sum())
     return anc
 

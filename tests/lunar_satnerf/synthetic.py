@@ -147,15 +147,17 @@ def make_dataset(root, *, size: int = 32, views: int = 3, extent: float = 100.0,
     return root
 
 
-def write_shots(root, e, n, u):
-    """LOLA-like shots at local ``(e, n, u)`` metres, written as ``altimetry/lola.csv`` and listed
-    in the manifest of the dataset at ``root``; returns ``root``."""
+def write_shots(root, e, n, u, track=None):
+    """LOLA-like shots at local ``(e, n, u)`` metres (with a ``track`` column where given),
+    written as ``altimetry/lola.csv`` and listed in the manifest of the dataset at ``root``;
+    returns ``root``."""
     root = Path(root)
     m = json.loads((root / "scene.json").read_text())
     frame = LocalFrame(m["site"]["lon"], m["site"]["lat"], 0.0)
     lon, lat, h = frame.local_to_lonlat(np.c_[e, n, u])
     (root / "altimetry").mkdir(exist_ok=True)
-    write_plain_csv(root / "altimetry" / "lola.csv", AltimetryShots(lon=lon, lat=lat, height_m=h))
+    track = None if track is None else np.asarray(track, dtype=np.int64)
+    write_plain_csv(root / "altimetry" / "lola.csv", AltimetryShots(lon=lon, lat=lat, height_m=h, track=track))
     m["altimetry"] = ["altimetry/lola.csv"]
     write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
     return root

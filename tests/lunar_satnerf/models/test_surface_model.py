@@ -346,3 +346,29 @@ def test_lit_error_does_not_grow_with_training_on_a_small_polar_scene(tmp_path):
     assert all(math.isfinite(h["loss"]) for h in f.history)
     lit["end"] = scorer.score(f.extract_dem())["lit"]["mae"]
     assert lit["end"] <= 1.1 * lit["quarter"], lit
+
+
+def test_per_track_lola_offsets_take_up_each_tracks_radial_error(tmp_path):
+    """Four LOLA tracks, each 1-1.5 m off (mean 0, like orbits after crossover adjustment):
+    the learned offsets follow the tracks' errors (correlation > 0.7 with the negated errors)
+    and the DEM is closer to the truth than with the offsets off (lola_track_sigma_m 0)."""
+    root = make_dataset(tmp_path / "ds", size=32, views=3)
+    rng = np.random.default_rng(0)
+    e = np.repeat([-30.0, -10.0, 10.0, 30.0], 20) + rng.normal(0, 1, 80)
+    n = np.tile(np.linspace(-45, 45, 20), 4)
+    track = np.repeat([0, 1, 2, 3], 20)
+    dz = np.array([1.5, -1.5, 1.0, -1.0])
+    write_shots(root, e, n, terrain(e, n, EXTENT, RELIEF) + dz[track], track=track)
+    maes = {}
+    for sigma in (1.0, 0.0):
+        f = train_field(root, model="surface", iters=160, progress=False, anchors=("lola",),
+                        lola_track_sigma_m=sigma, **FAST)
+        err, _ = dem_errors(f, root)
+        maes[sigma] = float(np.nanmean(np.abs(err)))
+        if sigma:
+            off = f.model.lola_track_offsets.detach().double().numpy() * f.normalization.scale
+            assert off.shape == (4,) and np.corrcoef(off, -dz)[0, 1] > 0.7, off
+            assert f.model.anchor_report["lola"]["track_offsets_m"]["tracks"] == 4
+        else:
+            assert f.model.lola_track_offsets.numel() == 0
+    assert maes[1.0] < 0.85 * maes[0.0], maes

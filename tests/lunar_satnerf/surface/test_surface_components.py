@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from lunar_satnerf.errors import ConfigError
 from lunar_satnerf.render import composite
 from lunar_satnerf.surface.ambient import AmbientRaster, one_bounce_irradiance, patch_geometry
-from lunar_satnerf.surface.anchors import lola_anchors, pseudo_huber, tiepoint_anchors
+from lunar_satnerf.surface.anchors import HeightAnchors, lola_anchors, pseudo_huber, tiepoint_anchors
 from lunar_satnerf.surface.density import band_sections, first_crossing, section_optical_depth
 from lunar_satnerf.surface.heightfield import (
     BSplinePyramid, FeatureField, HeightField, HeightRaster, bspline_weights, coarse_to_fine_weights,
@@ -390,8 +390,6 @@ def test_tiepoint_anchor_weights(tiny_norm):
 def test_plane_mode_anchors_the_datum_not_the_scatter():
     """Tie points in plane mode: a common offset is penalised, zero-mean scatter is not, and the
     systematic floor bounds how hard a small common offset pulls."""
-    from lunar_satnerf.surface.anchors import HeightAnchors
-
     g = torch.Generator().manual_seed(0)
     n = 200
     xy = torch.rand(n, 2, generator=g) * 1.6 - 0.8
@@ -408,6 +406,27 @@ def test_plane_mode_anchors_the_datum_not_the_scatter():
     floored = HeightAnchors("tiepoints", xy, z, torch.full((n,), 0.02), torch.zeros(n), mode="plane", systematic=0.05)
     hf.set_datum(0.1 + 6 * 0.02 / math.sqrt(n))
     assert float(floored.loss(hf).detach()) < 0.1 * shifted
+
+
+def test_per_track_offsets_absorb_each_tracks_height_error_and_pay_their_prior():
+    """Hand-worked: a flat field at 0, two tracks of three shots at +0.1 and -0.1 (sigma 0.1):
+    without offsets every standardised residual is 1; with the offsets (-0.1, +0.1) they are 0
+    and the loss is the prior, ((0.1 / 0.2)^2 + (0.1 / 0.2)^2) / 6; without tracks the offsets
+    are ignored."""
+    xy = torch.zeros(6, 2)
+    z = torch.tensor([0.1, 0.1, 0.1, -0.1, -0.1, -0.1])
+    track = torch.tensor([0, 0, 0, 1, 1, 1])
+    anc = HeightAnchors("lola", xy, z, torch.full((6,), 0.1), torch.zeros(6), track=track)
+    hf = HeightField(BOX, [4], h0=0.0)
+    assert anc.n_tracks == 2
+    plain = float(anc.loss(hf).detach())
+    assert plain == pytest.approx(float(pseudo_huber(torch.tensor(1.0))), rel=1e-6)
+    off = torch.tensor([-0.1, 0.1])
+    assert float(anc.loss(hf, off, 0.2).detach()) == pytest.approx(0.5 / 6, rel=1e-5)
+    assert float(anc.loss(hf, -off, 0.2).detach()) > plain  # the wrong way costs more than none
+    untracked = HeightAnchors("lola", xy, z, torch.full((6,), 0.1), torch.zeros(6))
+    assert untracked.n_tracks == 0 and float(untracked.loss(hf, off, 0.2).detach()) == pytest.approx(plain)
+    assert anc.subset(torch.tensor([True, False, False, True, True, False])).track.tolist() == [0, 1, 1]
 
 
 @settings(max_examples=25, deadline=None)

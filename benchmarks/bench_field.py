@@ -64,6 +64,9 @@ VARIANTS = {
     "snerf, tie points only": ("snerf", {"anchors": ("tiepoints",)}),
     "snerf, learned radiance": ("snerf", {"shading": "learned"}),
     "neus, no anchors": ("neus", {"anchors": ()}),
+    "nerf, Cauchy loss": ("nerf", {"photometric_loss": "cauchy", "cauchy_scale": 0.1}),
+    "rff, Cauchy loss": ("rff", {"photometric_loss": "cauchy", "cauchy_scale": 0.1}),
+    "gaussnerf, Cauchy loss": ("gaussnerf", {"photometric_loss": "cauchy", "cauchy_scale": 0.1}),
 }
 #: the previous release's sampling on the previous default network, for the throughput table
 OLD_SAMPLING = {"kind": "pe", "hidden": 128, "layers": 4, "feature_dim": 32, "head_hidden": 64, "sampler": "hierarchical",
@@ -365,10 +368,11 @@ def write_report(out: Path, data: dict) -> Path:
                 r["criteria"] = criteria(r) if r["budget_s"] == 120 and r["kind"] == "final" else ""
             lines += [f"### `{preset}`", ""] + _table(rr, ACC_COLS + [("criteria", "criteria (120 s)", "{}")]) + [""]
     if data["variant"]:
-        lines += ["### Ablations of the defaults (anchors, radiance)", "",
+        lines += ["### Ablations of the defaults (anchors, radiance, loss)", "",
                   "The same data and budget with one default changed: without absolute anchors (no depth "
-                  "supervision, the flat start at the slab's middle), with LOLA or tie points alone, and with "
-                  "S-NeRF's learned (sun-conditioned) radiance instead of lunar-Lambert shading.", ""]
+                  "supervision, the flat start at the slab's middle), with LOLA or tie points alone, with "
+                  "S-NeRF's learned (sun-conditioned) radiance instead of lunar-Lambert shading, and the NeRF "
+                  "family with the Cauchy photometric loss (c = 0.1) instead of the squared error.", ""]
         lines += _table(sorted(data["variant"], key=lambda r: (r["preset"], r["model"])),
                         [("preset", "preset", "{}")] + ACC_COLS) + [""]
     lines += time_to_baseline(data["baseline"], acc)
@@ -405,8 +409,8 @@ def parse(argv):
     p.add_argument("--presets", default="large,small")
     p.add_argument("--models", default=",".join(MODELS))
     p.add_argument("--budgets", default="60,120,600", help="seconds; a separate run per budget")
-    p.add_argument("--variants", default="", help=f"ablations at --variant-seconds: any of {', '.join(VARIANTS)}, "
-                                                   "comma-separated, or 'all'")
+    p.add_argument("--variants", default="", help=f"ablations at --variant-seconds: any of {'; '.join(VARIANTS)}, "
+                                                   "separated by semicolons (the names hold commas), or 'all'")
     p.add_argument("--variant-seconds", type=float, default=120.0)
     p.add_argument("--snapshots", default="300", help="extra scoring times inside the longest run")
     p.add_argument("--views", type=int, default=6)
@@ -430,6 +434,11 @@ def parse(argv):
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks")
     p.add_argument("--collect", action="store_true", help="only write the report from the saved rows")
     args = p.parse_args(argv)
+    args.variant_names = (list(VARIANTS) if args.variants == "all"
+                          else [v.strip() for v in args.variants.split(";") if v.strip()])
+    unknown = [v for v in args.variant_names if v not in VARIANTS]
+    if unknown:
+        p.error(f"unknown variant {unknown[0]!r}; choose from {'; '.join(VARIANTS)}")
     if args.quick:
         args.presets, args.budgets, args.snapshots, args.views, args.size = "large", "6", "3", 4, 48
         args.baseline_seconds, args.baseline_every, args.shadow_seconds, args.throughput_steps = 8.0, 4.0, 6.0, 2
@@ -463,8 +472,7 @@ def main(argv=None) -> int:
                         rows = run_one(path, preset, model, b, snaps if b == max(budgets) else [], 0,
                                        clock=args.clock)
                         save_rows(args.rows, f"accuracy__{preset}_{model}_{b:.0f}", rows)
-            names = list(VARIANTS) if args.variants == "all" else [v for v in args.variants.split(",") if v]
-            for name in names:
+            for name in args.variant_names:
                 model, over = VARIANTS[name]
                 rows = run_one(path, preset, model, args.variant_seconds, [], 0, name=name, clock=args.clock, **over)
                 save_rows(args.rows, f"variant__{preset}_{name.replace(' ', '').replace(',', '_')}", rows)

@@ -149,6 +149,27 @@ class SurfaceOptions:
                                         "noisiest one (1: all images weigh the same)", ge=0)
 
 
+def _height_extent(norm, footprint) -> tuple:
+    """``(box, reach, reach_box)`` of the height field (normalised units): the encodings' box
+    widened to the ground the views reach (``footprint``), the views reaching each node of the
+    footprint's raster and that raster's box; without a footprint (no cameras known: a saved
+    field being rebuilt) the encodings' box, and every node reached over the bounds plus 2 %,
+    as the rays."""
+    m = float(norm.scale)
+    lo, hi = norm.box
+    c = norm.centre
+
+    def to_norm(b):
+        return ((b[0] - c[0]) / m, (b[1] - c[0]) / m, (b[2] - c[1]) / m, (b[3] - c[1]) / m)
+
+    box = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+    if footprint is None:
+        return box, torch.ones(2, 2, dtype=torch.uint8), to_norm((*norm.east_pad, *norm.north_pad))
+    fb = to_norm(footprint.box)
+    box = (min(box[0], fb[0]), max(box[1], fb[1]), min(box[2], fb[2]), max(box[3], fb[3]))
+    return box, torch.as_tensor(footprint.counts, dtype=torch.uint8), fb
+
+
 class SurfaceField(FieldModel):
     """The ``surface`` model (see the module docstring); built by :func:`build_surface`.
 
@@ -182,16 +203,7 @@ class SurfaceField(FieldModel):
         norm = scene.normalization
         self.metres = float(norm.scale)  # metres per normalised unit
         lo, hi = norm.box
-        c = norm.centre
-        to_norm = lambda b: ((b[0] - c[0]) / self.metres, (b[1] - c[0]) / self.metres,  # noqa: E731
-                             (b[2] - c[1]) / self.metres, (b[3] - c[1]) / self.metres)
-        box = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
-        if footprint is not None:  # the ground the views reach, and at least the encodings' box
-            fb = to_norm(footprint.box)
-            box = (min(box[0], fb[0]), max(box[1], fb[1]), min(box[2], fb[2]), max(box[3], fb[3]))
-            reach, reach_box = torch.as_tensor(footprint.counts, dtype=torch.uint8), fb
-        else:  # no cameras known (a saved field being rebuilt): the bounds plus 2 %, as the rays
-            reach, reach_box = torch.ones(2, 2, dtype=torch.uint8), to_norm((*norm.east_pad, *norm.north_pad))
+        box, reach, reach_box = _height_extent(norm, footprint)
         self.bounds = box
         # the height field's rectangle and the views reaching each node of a raster (holes where
         # none does): buffers, so that a saved field keeps them

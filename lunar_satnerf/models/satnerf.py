@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..activations import MLP
+from ..errors import ConfigError
 from ..render import RayBatch
 from .base import LossContext, SceneInfo
 from .snerf import SNeRF
@@ -58,6 +59,10 @@ class SatNeRF(SNeRF):
     """S-NeRF + per-ray uncertainty + solar correction. Extra channel: ``beta``."""
 
     def __init__(self, config, scene: SceneInfo):
+        if config.options.photometric_loss != "mse":
+            raise ConfigError(f"satnerf's image loss is its own uncertainty-weighted likelihood; "
+                              f"photometric_loss {config.options.photometric_loss!r} would be ignored: drop it, or "
+                              "use snerf or the NeRF family for a robust loss")
         super().__init__(config, scene)
         net, opts = config.network, config.options
         self.beta_min = float(opts.beta_min)

@@ -283,3 +283,5 @@ def test_the_cauchy_loss_is_the_squared_error_for_small_residuals_and_logarithmi
     assert float(terms["mse"]) == pytest.approx(float(mse_net.photometric_loss(res, target)[0]), rel=1e-12)
     loss.backward()
     assert float(radiance.grad[1]) == pytest.approx(0.5 * 2 * 0.5 / 101.0, rel=1e-9)
+    with pytest.raises(ConfigError, match="photometric_loss 'cauchy' would be ignored"):
+        build_model(make_config("satnerf", "draft", photometric_loss="cauchy", **tiny), _scene())

@@ -400,10 +400,15 @@ def machine_text(threads: int) -> str:
             f"torch {torch.__version__}, {threads} torch thread(s)")
 
 
+#: training budget per row (``--seconds``), and with ``--smoke``
+DEFAULT_SECONDS, SMOKE_SECONDS = 600.0, 5.0
+
+
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--seconds", type=float, default=600.0, help="training budget per run, seconds (default 600)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help=f"training budget per run, seconds (default {DEFAULT_SECONDS:.0f}; {SMOKE_SECONDS:.0f} with --smoke)")
     p.add_argument("--iters", type=int, default=None, help="training iterations per run (default: the quality's)")
     p.add_argument("--quality", default="standard", choices=("draft", "standard", "fine"))
     p.add_argument("--seed", type=int, default=0)
@@ -417,7 +422,10 @@ def parse(argv=None):
     p.add_argument("--keep-builds", action="store_true", help="keep each build's products")
     p.add_argument("--collect", default=None, metavar="WORK_A,WORK_B",
                    help="write the report from the rows saved in these work folders, running nothing")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.seconds is None:
+        args.seconds = SMOKE_SECONDS if args.smoke else DEFAULT_SECONDS
+    return args
 
 
 def collect(works: list[Path]) -> tuple[list[dict], dict]:

@@ -10,6 +10,10 @@ from the dataset:
 * :func:`altimetry_shots` - ``(lon, lat, height)`` of the usable shots of every altimetry file,
   without the tracks the dataset holds out (``altimetry_holdout`` in ``scene.json``: the build's
   independent check, :func:`holdout_tracks`); the one place every model reads its LOLA shots;
+* :func:`altimetry_precision` - the shots' range precision and horizontal position error: what
+  the dataset declares (``altimetry_precision`` in ``scene.json``; the simulator writes its
+  own), else LOLA's (10 cm, its 2.5 m spot radius), so a laboratory scene's anchors are as
+  precise as its shots, not as LOLA's;
 * :func:`triangulated_tiepoints` - tracks matched by :func:`cameras.tiepoints.match_images`
   between the training images, triangulated by :func:`cameras.triangulation.triangulate`, with
   each point's RMS reprojection error, its largest triangulation angle and the observations.
@@ -27,7 +31,7 @@ import numpy as np
 from .errors import ConfigError
 
 __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
-           "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints"]
+           "altimetry_precision", "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints"]
 
 #: the anchors the models know, in their default order
 ANCHOR_NAMES = ("tiepoints", "lola")
@@ -59,6 +63,21 @@ def _file_tracks(shots) -> np.ndarray:
     from dem.tracks import assign_tracks
 
     return assign_tracks(shots)
+
+
+def altimetry_precision(dataset) -> tuple[float, float]:
+    """``(range_sigma_m, horizontal_sigma_m)`` of the dataset's altimetry shots: the RMS error of
+    a shot's height along the range and of its recorded position across it, as its manifest
+    declares them (``altimetry_precision``, docs/formats.md), each missing one LOLA's own
+    (:data:`~lunar_satnerf.surface.anchors.LOLA_RANGE_SIGMA_M`, 10 cm;
+    :data:`~lunar_satnerf.surface.anchors.LOLA_FOOTPRINT_RADIUS_M`, the 2.5 m spot radius):
+    real LOLA files do not say, and these are right for them. The models turn the horizontal
+    error into a height error on the local slope."""
+    from .surface.anchors import LOLA_FOOTPRINT_RADIUS_M, LOLA_RANGE_SIGMA_M
+
+    given = getattr(dataset, "altimetry_precision", None) or {}
+    return (float(given.get("range_sigma_m", LOLA_RANGE_SIGMA_M)),
+            float(given.get("horizontal_sigma_m", LOLA_FOOTPRINT_RADIUS_M)))
 
 
 def altimetry_split(dataset) -> list:

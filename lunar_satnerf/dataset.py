@@ -36,9 +36,10 @@ FORMAT_VERSION = 1
 _TOP_REQUIRED = {"site", "altitude_range", "gsd_m", "images"}
 _TOP_OPTIONAL = {
     "format", "version", "body", "bounds", "effects", "effect_seconds", "reflectance",
-    "altimetry", "altimetry_holdout", "truth", "generator", "notes",
+    "altimetry", "altimetry_holdout", "altimetry_precision", "truth", "generator", "notes",
 }
 _HOLDOUT_KEYS = {"tracks", "every", "seed", "rule"}
+_PRECISION_KEYS = {"range_sigma_m", "horizontal_sigma_m"}
 _IMAGE_REQUIRED = {"image", "camera", "sun_direction"}
 _IMAGE_OPTIONAL = {
     "name", "time", "units", "radiometric_scale", "radiometric_offset", "exposure_s", "split",
@@ -126,6 +127,7 @@ class Dataset:
     reflectance: str | None = None
     altimetry: list[Path] = field(default_factory=list)
     altimetry_holdout: dict = field(default_factory=dict)
+    altimetry_precision: dict = field(default_factory=dict)
     truth: dict = field(default_factory=dict)
 
     # ---- geometry ---------------------------------------------------------------------------
@@ -319,6 +321,22 @@ def _holdout(value, listed: list, resolved: list, where: str) -> dict:
     return out
 
 
+def _precision(value, where: str) -> dict:
+    """The validated ``altimetry_precision``: ``{key: metres}`` for the keys it gives (each a
+    finite number >= 0); ``{}`` when absent (the readers then assume LOLA's own values)."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise _err(where, "'altimetry_precision' must be an object {\"range_sigma_m\": m, \"horizontal_sigma_m\": m}")
+    _check_keys(value, set(), _PRECISION_KEYS, f"{where} 'altimetry_precision'")
+    out = {}
+    for key, val in value.items():
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val < 0:
+            raise _err(where, f"'altimetry_precision.{key}' must be a finite number of metres >= 0, got {val!r}")
+        out[key] = float(val)
+    return out
+
+
 def parse_manifest(root, manifest: dict, check_files: bool = True, where: str | None = None, *,
                    allow_outside_paths: bool = True) -> Dataset:
     """Validate a manifest dict whose relative paths are relative to ``root`` (see :func:`load_dataset`)."""
@@ -379,12 +397,14 @@ def parse_manifest(root, manifest: dict, check_files: bool = True, where: str | 
     altimetry = [resolve(a, where, "altimetry") for a in alt_files]
 
     holdout = _holdout(manifest.get("altimetry_holdout"), alt_files, altimetry, where)
+    precision = _precision(manifest.get("altimetry_precision"), where)
     truth = _truth(manifest.get("truth", {}), where, resolve)
 
     return Dataset(
         root=root, manifest=manifest, body=body, site=(lon, lat, h0), altitude_range=alt, gsd_m=gsd,
         images=records, bounds=bounds, effects=list(effects), effect_seconds=dict(effect_seconds),
-        reflectance=manifest.get("reflectance"), altimetry=altimetry, altimetry_holdout=holdout, truth=truth,
+        reflectance=manifest.get("reflectance"), altimetry=altimetry, altimetry_holdout=holdout,
+        altimetry_precision=precision, truth=truth,
     )
 
 

@@ -9,8 +9,9 @@ anchor's projection, normalised like the training rays, with
 * the target depth ``D``: the ray parameter of the anchor point (its closest approach),
 * a depth standard deviation ``sigma_t = sigma_h / |d_z|``: the anchor's height uncertainty
   ``sigma_h`` carried along the ray (a steep view spreads it less), floored at ``floor_gsd``
-  GSDs, since a field resolves no finer. LOLA: ``sigma_h`` is the 0.1 m range precision plus
-  the footprint radius times a typical slope of 0.1; tie points: the triangulation uncertainty
+  GSDs, since a field resolves no finer. LOLA: ``sigma_h`` is the shots' range precision plus
+  their footprint radius times a typical slope of 0.1 (:func:`lunar_satnerf.anchors.altimetry_precision`:
+  what the dataset declares, else LOLA's 0.1 m and 2.5 m); tie points: the triangulation uncertainty
   ``max(err_px, 0.3) GSD / sin(angle)`` of :func:`lunar_satnerf.surface.anchors.tiepoint_anchors`.
 
 Anchors no training camera images, or whose depth lies outside the ray's slab segment, are
@@ -98,9 +99,9 @@ class AnchorRays:
 def _lola_points(dataset, norm, bounds) -> tuple[np.ndarray, np.ndarray, dict]:
     from cameras import lonlat_to_xyz
 
-    from .anchors import altimetry_shots
-    from .surface.anchors import LOLA_FOOTPRINT_RADIUS_M, LOLA_RANGE_SIGMA_M
+    from .anchors import altimetry_precision, altimetry_shots
 
+    range_sigma, footprint = altimetry_precision(dataset)
     lon, lat, h = altimetry_shots(dataset)
     info = {"given": int(lon.size)}
     if lon.size == 0:
@@ -109,7 +110,7 @@ def _lola_points(dataset, norm, bounds) -> tuple[np.ndarray, np.ndarray, dict]:
     e0, e1, n0, n1 = bounds
     inside = (enu[:, 0] >= e0) & (enu[:, 0] <= e1) & (enu[:, 1] >= n0) & (enu[:, 1] <= n1)
     info["outside_scene"] = int((~inside).sum())
-    sigma = math.hypot(LOLA_RANGE_SIGMA_M, LOLA_SLOPE * LOLA_FOOTPRINT_RADIUS_M)
+    sigma = math.hypot(range_sigma, LOLA_SLOPE * footprint)
     xyz = lonlat_to_xyz(lon[inside], lat[inside], h[inside], dataset.body)
     return xyz, np.full(int(inside.sum()), sigma), info
 

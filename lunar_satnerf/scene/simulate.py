@@ -425,6 +425,16 @@ def _write_altimetry(built: BuiltScene, root: Path) -> list:
     return ["altimetry/lola.csv"]
 
 
+def _altimetry_precision(spec, altimetry: list) -> dict:
+    """The simulated shots' precision for the manifest (``altimetry_precision``): their range
+    noise and the RMS of the horizontal error of their recorded positions (each spot measures the
+    exact point beneath it, so the track's geolocation error is the whole of it); ``{}`` when
+    no altimetry was written."""
+    if not altimetry:
+        return {}
+    return {"altimetry_precision": {"range_sigma_m": float(spec.noise_m), "horizontal_sigma_m": float(spec.geolocation_m)}}
+
+
 def _manifest(built: BuiltScene, entries: list, truth: dict, altimetry: list, relief: float) -> dict:
     from .. import __version__
 
@@ -441,6 +451,7 @@ def _manifest(built: BuiltScene, entries: list, truth: dict, altimetry: list, re
         "reflectance": spec.reflectance.model,
         "images": entries,
         "altimetry": altimetry,
+        **_altimetry_precision(spec.altimetry, altimetry),
         "truth": truth,
         "generator": {"software": "lunar-satnerf", "version": __version__, "command": "simulate",
                       "scene": spec.name, "seed": spec.seed, "terrain_margin_m": built.margin,

@@ -42,11 +42,12 @@ def lola_height_anchors(dataset, norm, opts):
     """LOLA anchors from the dataset's altimetry files, or ``(None, reason)``."""
     if not dataset.altimetry:
         return None, "the dataset lists no altimetry files"
-    from ..anchors import altimetry_shot_tracks
+    from ..anchors import altimetry_precision, altimetry_shot_tracks
 
     track = altimetry_shot_tracks(dataset) if opts.lola_track_sigma_m > 0 else None
+    range_sigma, footprint = altimetry_precision(dataset)
     anc = lola_anchors(*dataset_altimetry_shots(dataset), norm, gsd_m=dataset.gsd_m, gsd_floor=opts.anchor_gsd_floor,
-                       track=track)
+                       sigma_range_m=range_sigma, footprint_radius_m=footprint, track=track)
     if len(anc) == 0:
         return None, f"none of the {anc.info.get('given', 0)} altimetry shots falls inside the scene's bounds"
     return anc, None

@@ -15,8 +15,9 @@ from the dataset:
   own), else LOLA's (10 cm, its 2.5 m spot radius), so a laboratory scene's anchors are as
   precise as its shots, not as LOLA's;
 * :func:`triangulated_tiepoints` - tracks matched by :func:`cameras.tiepoints.match_images`
-  between the training images, triangulated by :func:`cameras.triangulation.triangulate`, with
-  each point's RMS reprojection error, its largest triangulation angle and the observations.
+  between the training images (the :data:`TIEPOINT_MAX_IMAGES` nearest nadir where there are
+  more), triangulated by :func:`cameras.triangulation.triangulate`, with each point's RMS
+  reprojection error, its largest triangulation angle and the observations.
 
 The names a model accepts are :data:`ANCHOR_NAMES`; :func:`check_anchor_names` refuses others.
 """
@@ -31,7 +32,8 @@ import numpy as np
 from .errors import ConfigError
 
 __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
-           "altimetry_precision", "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints"]
+           "altimetry_precision", "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints",
+           "tiepoint_images", "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
 
 #: the anchors the models know, in their default order
 ANCHOR_NAMES = ("tiepoints", "lola")
@@ -203,15 +205,51 @@ class TiePoints:
         return int(self.points.shape[0])
 
 
-def triangulated_tiepoints(dataset, train_images) -> tuple[TiePoints | None, str | None]:
-    """Tie points of the training images, or ``(None, reason)`` when there are none."""
+#: most training images :func:`triangulated_tiepoints` matches (every pair that overlaps: the cost
+#: grows with their square, ~1 s per 512-px pair here, so 100 views would be 4950 pairs)
+TIEPOINT_MAX_IMAGES = 12
+
+
+def view_emission_deg(dataset, cams) -> np.ndarray:
+    """Angle (degrees) between each camera's central ray and the local vertical at the scene
+    centre: 0 for a nadir view."""
+    up = dataset.frame.to_body([0.0, 0.0, 1.0]) - dataset.frame.to_body([0.0, 0.0, 0.0])
+    up = up / np.linalg.norm(up)
+    out = []
+    for cam in cams:
+        _, d = cam.rays(np.array([[0.5 * cam.width, 0.5 * cam.height]]))
+        d = np.asarray(d, dtype=np.float64).reshape(3)
+        out.append(float(np.degrees(np.arccos(np.clip(-d @ up / np.linalg.norm(d), -1.0, 1.0)))))
+    return np.array(out)
+
+
+def tiepoint_images(dataset, train_images, cams, max_images: int = TIEPOINT_MAX_IMAGES) -> list[int]:
+    """The training images tie points are matched between: all of them up to ``max_images``, else
+    the ``max_images`` closest to nadir (ties by index), which see the most ground, look most
+    alike and so match best; the points then anchor every training view (depth supervision projects
+    them into each camera)."""
+    idx = list(train_images)
+    if len(idx) <= max_images:
+        return idx
+    order = np.lexsort((np.arange(len(idx)), np.round(view_emission_deg(dataset, cams), 6)))
+    return sorted(idx[k] for k in order[:max_images])
+
+
+def triangulated_tiepoints(dataset, train_images,
+                           max_images: int = TIEPOINT_MAX_IMAGES) -> tuple[TiePoints | None, str | None]:
+    """Tie points of the training images (at most ``max_images`` of them,
+    :func:`tiepoint_images`), or ``(None, reason)`` when there are none."""
     from cameras.tiepoints import match_images
     from cameras.triangulation import project_observations, triangulate, triangulation_angles
 
     idx = list(train_images)
     if len(idx) < 2:
         return None, "tie points need at least two training images"
-    cams = [dataset.load_camera(i) for i in idx]
+    if max_images < 2:
+        raise ConfigError(f"tie points need at least 2 images to match, got max_images={max_images}")
+    cams = {i: dataset.load_camera(i) for i in idx}
+    idx = tiepoint_images(dataset, idx, [cams[i] for i in idx], max_images)
+    cams = [cams[i] for i in idx]
     images = [dataset.load_image(i, check_camera=c) for i, c in zip(idx, cams)]
     obs = match_images(images, cams, tuple(dataset.altitude_range))
     if obs.n_points == 0:

@@ -315,8 +315,13 @@ DISCUSSION = """Why the numbers differ, and what they measure:
   points, within three postings; a signed mean near zero can hide a large spread, so the mean
   absolute distance and the DEM MAE are given beside it.
 - **COLMAP.** The views share one Sun so that features match. On the orbital ring (0.033 deg field of
-  view at 617 km) the cameras are nearly affine, the hardest case for a perspective reconstruction;
-  where COLMAP fails the row says why instead of guessing poses.
+  view at 617 km) the cameras are affine to a few parts in 10^4, the hardest case for a perspective
+  reconstruction: every pair of views verifies (thousands of inliers, a calibrated two-view
+  geometry), yet each initial pair COLMAP tries triangulates no point ("bad initial pair", also
+  with its start angle lowered to 1 deg and its initial error bound raised tenfold), as the
+  relative pose of two affine views is not fixed by their matches (the bas-relief ambiguity).
+  Where COLMAP fails the row says why instead of guessing poses; an affine reconstruction
+  (factorisation) would be the tool for this rig, and is not built.
 - **Published S-NeRF numbers** come from real lunar images, not these scenes; they are listed for
   reference only."""
 

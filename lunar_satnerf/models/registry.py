@@ -116,7 +116,10 @@ MODELS: Mapping[str, ModelSpec] = MappingProxyType({
         description="Sat-NeRF: S-NeRF + per-ray uncertainty beta and the solar-correction loss"),
     "neus": ModelSpec(
         "lunar_satnerf.models.neus:build_neus", options=_DISTANCE_OPTIONS,
-        defaults=_density("pe", pe_frequencies=6, solar_weight=0.0),
+        # the logistic width starts at 2 GSD (the distance options' 4 GSD soften the plane start
+        # too long for a 2-minute budget: on `large`, 120 CPU-s, 1.28 m / NMAD 1.05 m against
+        # 2.6-3.4 m / 1.9-2.6 m; docs/benchmarks/field.md)
+        defaults=_density("pe", pe_frequencies=6, solar_weight=0.0, width_start_gsd=2.0),
         description="NeuS: signed distance, logistic S-density, eikonal, plane start at the LOLA datum"),
     "neudf": ModelSpec(
         "lunar_satnerf.models.neus:build_neudf", options=_DISTANCE_OPTIONS,

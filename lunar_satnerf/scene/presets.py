@@ -44,9 +44,11 @@ def _small() -> SceneSpec:
         ),
         views=ViewsSpec(count=8, size_px=256, sensor="pinhole", emission_deg=(5.0, 45.0), distance_m=20.0,
                         coverage=1.15, sun=SunSpec(elevation_deg=(25.0, 55.0), azimuth_deg=(60.0, 300.0))),
-        # a laboratory scene: altimetry scaled down to it, without LOLA's geolocation errors
+        # a laboratory scene: altimetry scaled down to it (a 1 mm range noise, where LOLA's 10 cm
+        # would be 2 GSD of these images), without LOLA's geolocation errors
         altimetry=AltimetrySpec(tracks=4, along_track_m=0.125, spot_offset_m=0.1, heading_deg=(-10.0, 10.0),
-                                altitude_m=50000.0, geolocation_m=0.0, radial_error_m=0.0, outlier_rate=0.0),
+                                altitude_m=50000.0, noise_m=0.001, geolocation_m=0.0, radial_error_m=0.0,
+                                outlier_rate=0.0),
     )
 
 

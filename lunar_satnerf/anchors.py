@@ -32,7 +32,7 @@ import numpy as np
 from .errors import ConfigError
 
 __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
-           "altimetry_precision", "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints",
+           "altimetry_precision", "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints",
            "tiepoint_images", "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
 
 #: the anchors the models know, in their default order
@@ -67,16 +67,19 @@ def _file_tracks(shots) -> np.ndarray:
     return assign_tracks(shots)
 
 
+#: LOLA range precision, metres (DESIGN.md: 10 cm; Smith et al. 2010)
+LOLA_RANGE_SIGMA_M = 0.1
+#: LOLA spot radius, metres (5 m footprints)
+LOLA_FOOTPRINT_RADIUS_M = 2.5
+
+
 def altimetry_precision(dataset) -> tuple[float, float]:
     """``(range_sigma_m, horizontal_sigma_m)`` of the dataset's altimetry shots: the RMS error of
     a shot's height along the range and of its recorded position across it, as its manifest
     declares them (``altimetry_precision``, docs/formats.md), each missing one LOLA's own
-    (:data:`~lunar_satnerf.surface.anchors.LOLA_RANGE_SIGMA_M`, 10 cm;
-    :data:`~lunar_satnerf.surface.anchors.LOLA_FOOTPRINT_RADIUS_M`, the 2.5 m spot radius):
+    (:data:`LOLA_RANGE_SIGMA_M`, 10 cm; :data:`LOLA_FOOTPRINT_RADIUS_M`, the 2.5 m spot radius):
     real LOLA files do not say, and these are right for them. The models turn the horizontal
     error into a height error on the local slope."""
-    from .surface.anchors import LOLA_FOOTPRINT_RADIUS_M, LOLA_RANGE_SIGMA_M
-
     given = getattr(dataset, "altimetry_precision", None) or {}
     return (float(given.get("range_sigma_m", LOLA_RANGE_SIGMA_M)),
             float(given.get("horizontal_sigma_m", LOLA_FOOTPRINT_RADIUS_M)))

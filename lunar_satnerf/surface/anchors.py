@@ -51,15 +51,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..anchors import LOLA_FOOTPRINT_RADIUS_M, LOLA_RANGE_SIGMA_M
 from ..errors import ConfigError
 
 __all__ = ["HeightAnchors", "pseudo_huber", "lola_anchors", "tiepoint_anchors", "flag_outliers",
            "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "OUTLIER_K"]
 
-#: LOLA range precision, metres (DESIGN.md: 10 cm; Smith et al. 2010)
-LOLA_RANGE_SIGMA_M = 0.1
-#: LOLA spot radius, metres (5 m footprints)
-LOLA_FOOTPRINT_RADIUS_M = 2.5
 #: a shot whose first-fit residual exceeds this many NMADs (or floors) is an outlier
 OUTLIER_K = 5.0
 #: neighbours of each shot in the first fit

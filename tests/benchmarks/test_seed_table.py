@@ -91,3 +91,14 @@ def test_full_scenes_are_valid_and_look_at_the_crater(seed_table):
     large = with_overrides(preset("large"), **seed_table.SCENES["large"]["overrides"])
     assert (large.views.count, large.views.size_px, large.views.focal_px) == (20, 1200, 2_055_674.48)
     assert seed_table.SCENES["small"]["overrides"]["views"] == 100
+
+
+def test_budgets_and_the_tables_cost(seed_table):
+    """--smoke trains seconds per row unless told otherwise (it once trained the full 600 s), and
+    the table's cost is what its saved scenes and rows took, not the collecting run's."""
+    assert seed_table.parse([]).seconds == 600.0
+    assert seed_table.parse(["--smoke"]).seconds == 5.0
+    assert seed_table.parse(["--smoke", "--seconds", "30"]).seconds == 30.0
+    rows = [{"wall_s": 100.0}, {"status": "not run"}, {"wall_s": 20.5}]
+    scenes = {"a": {"simulate_s": 10.0, "poses": {"seconds": 5.0}}, "b": {"simulate_s": 1.0, "poses": {"error": "x"}}}
+    assert seed_table.spent_seconds(rows, scenes) == pytest.approx(136.5)

@@ -32,8 +32,9 @@ import numpy as np
 from .errors import ConfigError
 
 __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
-           "altimetry_precision", "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "holdout_tracks", "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints",
-           "tiepoint_images", "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
+           "altimetry_precision", "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "holdout_tracks",
+           "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints", "tiepoint_images",
+           "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
 
 #: the anchors the models know, in their default order
 ANCHOR_NAMES = ("tiepoints", "lola")
@@ -216,14 +217,10 @@ TIEPOINT_MAX_IMAGES = 12
 def view_emission_deg(dataset, cams) -> np.ndarray:
     """Angle (degrees) between each camera's central ray and the local vertical at the scene
     centre: 0 for a nadir view."""
-    up = dataset.frame.to_body([0.0, 0.0, 1.0]) - dataset.frame.to_body([0.0, 0.0, 0.0])
-    up = up / np.linalg.norm(up)
-    out = []
-    for cam in cams:
-        _, d = cam.rays(np.array([[0.5 * cam.width, 0.5 * cam.height]]))
-        d = np.asarray(d, dtype=np.float64).reshape(3)
-        out.append(float(np.degrees(np.arccos(np.clip(-d @ up / np.linalg.norm(d), -1.0, 1.0)))))
-    return np.array(out)
+    toward = [-np.asarray(cam.rays(np.array([[0.5 * cam.width, 0.5 * cam.height]]))[1], dtype=np.float64).reshape(3)
+              for cam in cams]
+    _, elevation = dataset.frame.azimuth_elevation(np.array(toward).reshape(-1, 3))
+    return 90.0 - np.asarray(elevation, dtype=np.float64)
 
 
 def tiepoint_images(dataset, train_images, cams, max_images: int = TIEPOINT_MAX_IMAGES) -> list[int]:

@@ -174,10 +174,6 @@ class DensityOptions:
     shadow_samples: int = _f(16, "samples on each ray toward the Sun (geometric sun visibility)", ge=2)
     shadow_offset_gsd: float = _f(2.0, "where a shadow ray starts: this many GSDs from the surface point toward "
                                        "the Sun (a soft surface would otherwise shadow itself)", ge=0)
-    shadow_clearance_gsd: float = _f(0.5, "and at least far enough along it to have risen this many GSDs above the "
-                                          "point: under a grazing Sun (polar scenes, elevations of 1 deg) a start "
-                                          "2 GSDs along the ray is 0.03 GSD above the point, still inside a soft "
-                                          "surface, which then shadows itself everywhere (0: no clearance)", ge=0)
     ambient: bool = _f(True, "ambient term a(sun) (light scattered by the terrain) in shadows")
     solar_weight: float = _f(0.05, "weight of the solar-correction loss (satnerf; 0 turns it off)")
     solar_fraction: float = _f(0.25, "share of the batch whose surface points cast a solar-correction ray")

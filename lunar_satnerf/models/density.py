@@ -345,19 +345,19 @@ class DensityField(FieldModel):
     def sun_transmittance(self, x: torch.Tensor, sun: torch.Tensor, perturb: bool = False,
                           generator: torch.Generator | None = None) -> torch.Tensor:
         """Geometric sun visibility ``(R,)`` of points ``x`` ``(R, 3)``: ``exp(-int sigma)`` of the
-        density along the ray toward the Sun, from :meth:`shadow_ray_start` (a soft surface would
-        otherwise shadow itself) to where the ray leaves the scene box, with
+        density along the ray toward the Sun, from ``shadow_offset_gsd`` GSDs off the point (a
+        soft surface would otherwise shadow itself) to where the ray leaves the scene box, with
         ``shadow_samples`` (jittered) samples. Its gradient reaches the density of the occluders:
         cast shadows shape the geometry. (Starting one GSD straight above the point instead: MAE
         3.9 m, NMAD 1.8 m on ``large`` after 564 steps, where this start had 1.7 m / 1.1 m after 504.)"""
         opts = self.config.options
         n = int(opts.shadow_samples)
-        start = self.shadow_ray_start(sun).to(x.dtype)
+        start = float(opts.shadow_offset_gsd) * float(self.scene.gsd_m or 0.0) / self.scene.normalization.scale
         lo, hi = (torch.as_tensor(v, dtype=x.dtype, device=x.device) for v in self.scene.box)
         safe = torch.where(sun.abs() < 1e-9, torch.full_like(sun, 1e-9), sun)
-        t_exit = torch.maximum(torch.where(safe > 0, (hi - x) / safe, (lo - x) / safe).amin(-1), start + 1e-6)
+        t_exit = torch.where(safe > 0, (hi - x) / safe, (lo - x) / safe).amin(-1).clamp_min(start + 1e-6)
         k = torch.arange(n + 1, dtype=x.dtype, device=x.device) / n
-        edges = start[:, None] + (t_exit - start)[:, None] * k
+        edges = start + (t_exit[:, None] - start) * k
         if perturb:
             u = torch.rand((x.shape[0], n), generator=generator, dtype=x.dtype, device=x.device)
         else:
@@ -366,23 +366,6 @@ class DensityField(FieldModel):
         pts = (x[:, None, :] + t[..., None] * sun[:, None, :]).reshape(-1, 3)
         sigma = self.density(pts).reshape(t.shape)
         return torch.exp(-(sigma * (edges[:, 1:] - edges[:, :-1])).sum(-1))
-
-    def shadow_ray_start(self, sun: torch.Tensor) -> torch.Tensor:
-        """Where each shadow ray starts ``(R,)``, in normalised units along the unit ``sun``
-        ``(R, 3)``: ``shadow_offset_gsd`` GSDs along it, or farther where the Sun is low, so the
-        start is ``shadow_clearance_gsd`` GSDs above the point (height gain ``t sin e``, the sine
-        of the Sun's elevation floored at 1e-3: a Sun on the horizon starts at the box's edge).
-
-        On ``polar`` (Sun at 0.7-1.4 deg), without the clearance S-NeRF's geometric visibility
-        of the sunlit pixels was 0.08 after 300 s: the model lit them with its ambient term and
-        its shadow-free renders came out 39 % darker than the input there."""
-        opts = self.config.options
-        gsd = float(self.scene.gsd_m or 0.0) / self.scene.normalization.scale
-        along = torch.full_like(sun[:, 0], float(opts.shadow_offset_gsd) * gsd)
-        clearance = float(opts.shadow_clearance_gsd) * gsd
-        if clearance <= 0:
-            return along
-        return torch.maximum(along, clearance / sun[:, 2].clamp_min(1e-3))
 
     def surface_point(self, comp, rays) -> torch.Tensor:
         """Each ray's expected surface point ``o + d sum(w t) / sum(w)`` ``(R, 3)``, detached (the

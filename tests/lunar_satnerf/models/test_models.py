@@ -241,44 +241,6 @@ def test_geometric_sun_visibility_is_the_transmittance_toward_the_sun(tiny):
     assert asked.visibility_mode == "geometric"
 
 
-def test_a_grazing_sun_ray_starts_above_the_soft_surface_it_leaves(tiny):
-    """Under a 1-deg Sun a soft ground (density 50 per unit up to 0.4 GSD above the point) shadows
-    itself with a start 2 GSDs along the ray (it rises 0.035 GSD); the clearance start rises 0.5
-    GSD first. A ridge 1.5 GSDs tall 40 GSDs sunward still shadows the point: the clearance drops
-    the surface's own fuzz, not the terrain's relief."""
-    scene = _scene()
-    scene.gsd_m = float(scene.normalization.scale) * 0.01      # one GSD = 0.01 normalised units
-    elev = math.radians(1.0)
-    sun = torch.tensor([[math.cos(elev), 0.0, math.sin(elev)]], dtype=torch.float64)
-
-    def ground(ridge):
-        def density(x):
-            fuzz = (x[:, 2] < 0.004).to(x.dtype) * 50.0
-            wall = ((x[:, 0] > 0.39) & (x[:, 0] < 0.41) & (x[:, 2] < 0.015)).to(x.dtype) * 1e4
-            return fuzz + (wall if ridge else 0.0)
-        return density
-
-    pts = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
-    old = build_model(make_config("snerf", "draft", shadow_clearance_gsd=0.0, shadow_samples=256, **tiny), scene)
-    new = build_model(make_config("snerf", "draft", shadow_samples=256, **tiny), scene)
-    start = new.shadow_ray_start(sun)
-    assert float(start[0]) == pytest.approx(0.005 / math.sin(elev), rel=1e-9)
-    assert float(old.shadow_ray_start(sun)[0]) == pytest.approx(0.02, rel=1e-9)
-    # a high Sun keeps the 2-GSD start along the ray
-    high = torch.tensor([[0.6, 0.0, 0.8]], dtype=torch.float64)
-    assert float(new.shadow_ray_start(high)[0]) == pytest.approx(0.02, rel=1e-9)
-    for net in (old, new):
-        net.density = ground(ridge=False)
-    assert float(old.sun_transmittance(pts, sun)[0]) < 0.05
-    assert float(new.sun_transmittance(pts, sun)[0]) > 0.9
-    new.density = ground(ridge=True)
-    assert float(new.sun_transmittance(pts, sun)[0]) < 1e-3
-    # the Sun on or below the horizon: a finite start, no NaN
-    flat = torch.tensor([[1.0, 0.0, 0.0], [0.99, 0.0, -0.1]], dtype=torch.float64)
-    vis = new.sun_transmittance(pts.expand(2, 3), flat)
-    assert torch.isfinite(vis).all()
-
-
 def test_satnerf_weighs_by_its_uncertainty_only_after_beta_start(tiny):
 
     target = torch.tensor([0.3, 0.2])

@@ -165,11 +165,16 @@ def colmap_poses(path: Path, threads: int) -> tuple[Path | None, dict]:
 
 
 def prepare_scene(name: str, cfg: dict, work: Path, threads: int) -> dict:
-    """Simulate a scene and estimate its poses once; reused from ``WORK/scenes/NAME.json`` after."""
+    """Simulate a scene and estimate its poses once; reused from ``WORK/scenes/NAME.json`` after
+    (a saved scene whose pose estimation failed tries it again: the failure may have been ours)."""
     record = work / "scenes" / f"{name}.json"
     if record.is_file():
         info = json.loads(record.read_text())
         if Path(info["true"]).is_dir():
+            if info["colmap"] is None:
+                colmap, info["poses"] = colmap_poses(Path(info["true"]), threads)
+                info["colmap"] = None if colmap is None else str(colmap)
+                record.write_text(json.dumps(info, indent=2) + "\n")
             return info
     (work / "scenes").mkdir(parents=True, exist_ok=True)
     path, sim_s = simulate_scene(name, cfg, work)
@@ -244,6 +249,12 @@ def run_row(label: str, model: str, scene: dict, poses: str, args, work: Path) -
     if not args.keep_builds:
         shutil.rmtree(out, ignore_errors=True)
     return row
+
+
+def stale_row(path: Path, scene: dict) -> bool:
+    """A saved row that failed for want of COLMAP poses the scene now has."""
+    row = json.loads(path.read_text())
+    return row["poses"] == "colmap" and row["status"].startswith("COLMAP failed") and scene["colmap"] is not None
 
 
 def row_file(work: Path, label: str, scene: str, poses: str) -> Path:
@@ -477,7 +488,7 @@ def main(argv=None) -> int:
             if scene not in scenes or (wanted is not None and model not in wanted):
                 continue
             path = row_file(args.work, label, scene, poses)
-            if path.is_file() and not args.redo:
+            if path.is_file() and not args.redo and not stale_row(path, scenes[scene]):
                 continue
             row = run_row(label, model, scenes[scene], poses, args, args.work)
             path.write_text(json.dumps(row, indent=2) + "\n")

@@ -58,7 +58,7 @@ from .errors import SatNerfError
 from .staging import staged_folder
 
 __all__ = ["PoseOptions", "PoseResult", "PoseError", "estimate_poses", "umeyama", "rotation_angle_deg",
-           "pose_errors", "load_pycolmap"]
+           "pose_errors", "load_pycolmap", "focal_length_ratio_bound"]
 
 log = logging.getLogger("lunar_satnerf.poses")
 
@@ -246,7 +246,19 @@ def _sun_spread(ds) -> str:
     return f"up to {spread:.0f} deg apart" if spread >= 0.5 else "here every view has the same sun"
 
 
-def _reconstruct(pc, ds, work: Path, opts: PoseOptions):
+def focal_length_ratio_bound(cams) -> float:
+    """The bound COLMAP's mapper needs on focal length / image size for these cameras.
+
+    COLMAP treats a camera whose ``f / max(w, h)`` lies outside ``[0.1, 10]`` as "bogus" (a guard
+    against runaway self-calibration) and neither starts nor continues a reconstruction with it;
+    an orbital frame camera is far outside (the seed paper's ring: 2 055 674 px over 1200 px =
+    1713), so every initial pair "triangulated no point". The intrinsics here are known, so the
+    bound is widened to twice the cameras' own ratio (never below COLMAP's 10)."""
+    ratios = [max(float(c.K[0, 0]), float(c.K[1, 1])) / max(int(c.width), int(c.height)) for c in cams]
+    return max(10.0, 2.0 * max(ratios))
+
+
+def _reconstruct(pc, ds, cams, work: Path, opts: PoseOptions):
     stats = _match_statistics(pc, work, opts.min_matches)
     if stats["verified_pairs"] == 0:
         raise PoseError(
@@ -258,6 +270,7 @@ def _reconstruct(pc, ds, work: Path, opts: PoseOptions):
     mapping.random_seed = opts.seed
     mapping.min_model_size = MIN_IMAGES
     mapping.min_num_matches = opts.min_matches
+    mapping.max_focal_length_ratio = focal_length_ratio_bound(cams)
     refine = opts.intrinsics == "refine"
     mapping.ba_refine_focal_length = refine
     mapping.ba_refine_principal_point = refine
@@ -432,7 +445,7 @@ def estimate_poses(dataset_dir, out_dir, options: PoseOptions | None = None, **c
     with staged_folder(out, opts.overwrite, subcommand="poses", inputs=[ds.root]) as tmp:
         work = Path(tempfile.mkdtemp(prefix="colmap-", dir=tmp))
         _features_and_matches(pc, ds, cams, work, opts)
-        rec, stats = _reconstruct(pc, ds, work, opts)
+        rec, stats = _reconstruct(pc, ds, cams, work, opts)
         stats.update(points=int(rec.num_points3D()), mean_reprojection_px=float(rec.compute_mean_reprojection_error()))
         registered, similarity = _registered_cameras(pc, rec, ds, cams)
         report = _report(ds, cams, registered, similarity, stats, opts)

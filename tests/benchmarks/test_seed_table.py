@@ -102,3 +102,30 @@ def test_budgets_and_the_tables_cost(seed_table):
     rows = [{"wall_s": 100.0}, {"status": "not run"}, {"wall_s": 20.5}]
     scenes = {"a": {"simulate_s": 10.0, "poses": {"seconds": 5.0}}, "b": {"simulate_s": 1.0, "poses": {"error": "x"}}}
     assert seed_table.spent_seconds(rows, scenes) == pytest.approx(136.5)
+
+
+def test_a_failed_pose_estimation_is_tried_again_and_its_rows_rerun(seed_table, tmp_path, monkeypatch):
+    """A saved scene whose COLMAP run failed retries it (the failure may have been ours: COLMAP's
+    focal-length guard once stopped the orbital ring), and a row that failed for want of those
+    poses is stale once they exist; other saved rows are kept."""
+    true = tmp_path / "large"
+    true.mkdir()
+    record = tmp_path / "scenes" / "large.json"
+    record.parent.mkdir()
+    record.write_text(json.dumps({"name": "large", "true": str(true), "colmap": None, "poses": {"error": "x"}}))
+    calls = []
+
+    def fake_poses(path, threads):
+        calls.append(path)
+        return path.parent / "large_colmap", {"registered": 20, "seconds": 1.0}
+
+    monkeypatch.setattr(seed_table, "colmap_poses", fake_poses)
+    info = seed_table.prepare_scene("large", {}, tmp_path, 1)
+    assert calls == [true] and info["colmap"] == str(tmp_path / "large_colmap")
+    assert json.loads(record.read_text())["poses"]["registered"] == 20
+    assert seed_table.prepare_scene("large", {}, tmp_path, 1) == info and len(calls) == 1   # not again
+    failed, ok = tmp_path / "failed.json", tmp_path / "ok.json"
+    failed.write_text(json.dumps({"poses": "colmap", "status": "COLMAP failed: could not start"}))
+    ok.write_text(json.dumps({"poses": "colmap", "status": "ok"}))
+    assert seed_table.stale_row(failed, info) and not seed_table.stale_row(ok, info)
+    assert not seed_table.stale_row(failed, {**info, "colmap": None})

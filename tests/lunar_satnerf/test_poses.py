@@ -67,6 +67,26 @@ def test_every_view_is_registered_close_to_its_camera(hemisphere, estimated):
         assert "vs_true" not in row        # no pointing bias: the cameras it replaced are the truth
 
 
+def test_a_telephoto_rig_registers_although_colmap_calls_its_focal_length_bogus(tmp_path, monkeypatch):
+    """f / size = 67 (the seed's orbital ring: 1713), past COLMAP's bound of 10 on focal length /
+    image size: with the bound widened every view registers; with COLMAP's own no reconstruction
+    starts (measured: "could not start a reconstruction" on 26 verified pairs)."""
+    import lunar_satnerf.poses as poses
+
+    _pycolmap().logging.minloglevel = 2
+    tele = _simulate(tmp_path / "tele", views__distance_m=200.0, views__focal_px=12800.0)
+    cams = [load_dataset(tele).load_camera(i) for i in range(8)]
+    assert poses.focal_length_ratio_bound(cams) == pytest.approx(2 * 12800.0 / 192)
+    r = estimate_poses(tele, tmp_path / "tele_colmap", threads=1).report
+    # 0.11 deg measured; the centres are fixed only along the image plane at this near-affine
+    # geometry (21.6 GSD along the line of sight)
+    assert (r["registered"], r["total"]) == (8, 8) and r["max_rotation_error_deg"] < 0.3, r
+    assert r["mean_reprojection_px"] < 0.5
+    monkeypatch.setattr(poses, "focal_length_ratio_bound", lambda cams: 10.0)
+    with pytest.raises(PoseError, match="could not start a reconstruction"):
+        estimate_poses(tele, tmp_path / "tele_colmap10", threads=1)
+
+
 def test_the_cli_reports_per_image_and_refuses_an_existing_output(hemisphere, estimated, tmp_path, capsys):
     from cli.main import main
 

@@ -64,8 +64,8 @@ VARIANTS = {
     "snerf, tie points only": ("snerf", {"anchors": ("tiepoints",)}),
     "snerf, learned radiance": ("snerf", {"shading": "learned"}),
     "neus, no anchors": ("neus", {"anchors": ()}),
-    "nerf, Cauchy loss": ("nerf", {"photometric_loss": "cauchy", "cauchy_scale": 0.1}),
-    "rff, Cauchy loss": ("rff", {"photometric_loss": "cauchy", "cauchy_scale": 0.1}),
+    "nerf, squared error": ("nerf", {"photometric_loss": "mse"}),
+    "rff, squared error, sigma 6": ("rff", {"photometric_loss": "mse", "rff_sigma": 6.0}),
     "gaussnerf, Cauchy loss": ("gaussnerf", {"photometric_loss": "cauchy", "cauchy_scale": 0.1}),
 }
 #: the previous release's sampling on the previous default network, for the throughput table
@@ -371,8 +371,9 @@ def write_report(out: Path, data: dict) -> Path:
         lines += ["### Ablations of the defaults (anchors, radiance, loss)", "",
                   "The same data and budget with one default changed: without absolute anchors (no depth "
                   "supervision, the flat start at the slab's middle), with LOLA or tie points alone, with "
-                  "S-NeRF's learned (sun-conditioned) radiance instead of lunar-Lambert shading, and the NeRF "
-                  "family with the Cauchy photometric loss (c = 0.1) instead of the squared error.", ""]
+                  "S-NeRF's learned (sun-conditioned) radiance instead of lunar-Lambert shading, NeRF-PE and "
+                  "NeRF-RFF with the squared error instead of their Cauchy loss (c = 0.1; RFF also with "
+                  "sigma 6 instead of 1), GaussNeRF with the Cauchy loss instead of the squared error.", ""]
         lines += _table(sorted(data["variant"], key=lambda r: (r["preset"], r["model"])),
                         [("preset", "preset", "{}")] + ACC_COLS) + [""]
     lines += time_to_baseline(data["baseline"], acc)

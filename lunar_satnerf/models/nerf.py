@@ -2,7 +2,7 @@
 
 One class, :class:`NeRF`, on any encoding: density and a one-band radiance. The three
 registered names differ only in their configuration (registry defaults): ``nerf`` uses the
-positional encoding, ``rff`` Gaussian random Fourier features (sigma = 6), ``gaussnerf`` no
+positional encoding, ``rff`` Gaussian random Fourier features (sigma = 1), ``gaussnerf`` no
 encoding and Gaussian activations.
 
 Radiance (``options.shading``):

@@ -87,7 +87,7 @@ SEED_ARCHITECTURE = MappingProxyType({
     "kind": "pe", "planar_point_encoding": "height", "hidden": 256, "layers": 8, "skips": (4,),
     "feature_dim": 256, "head_hidden": 128, "batch_rays": 1024, "sampler": "hierarchical", "n_coarse": 64,
     "n_fine": 64, "shading": "learned", "normal_step_gsd": 0.0, "lr": 5e-4, "lr_final": 5e-5, "distortion_weight": 0.0,
-    "planar_base_resolution": 16, "grid_lr_scale": 4.0, "ground_cells": 0,
+    "planar_base_resolution": 16, "grid_lr_scale": 4.0, "ground_cells": 0, "photometric_loss": "mse", "rff_sigma": 6.0,
 })
 
 
@@ -99,12 +99,20 @@ _DISTANCE_OPTIONS = "lunar_satnerf.models.neus:DistanceOptions"
 
 #: model name -> :class:`ModelSpec`; a constant, never changed at run time
 MODELS: Mapping[str, ModelSpec] = MappingProxyType({
+    # the NeRF family has no shadow term, so a cast shadow is an outlier it can only explain with
+    # dark albedo or bent geometry: Cauchy's robust loss (c = 0.1) discounts it, as Sat-NeRF's
+    # uncertainty does. Measured on `large`, 120 CPU-s (docs/benchmarks/field.md): nerf NMAD
+    # 1.19-1.31 m over three runs against 1.77-1.84 m with the squared error; rff with sigma 1
+    # (the planar grid carries the detail) 1.01 / 1.05 m (two seeds) against 2.28 m with sigma 6
+    # and the squared error, 1.47 m with sigma 2
     "nerf": ModelSpec(
-        "lunar_satnerf.models.nerf:build_nerf", defaults=_density("pe", pe_frequencies=6),
+        "lunar_satnerf.models.nerf:build_nerf",
+        defaults=_density("pe", pe_frequencies=6, photometric_loss="cauchy", cauchy_scale=0.1),
         description="NeRF: density + radiance, positional encoding (of the point, beside a planar grid)"),
     "rff": ModelSpec(
-        "lunar_satnerf.models.nerf:build_nerf", defaults=_density("rff", rff_features=32),
-        description="NeRF with Gaussian random Fourier features (sigma = 6) of the point, beside a planar grid"),
+        "lunar_satnerf.models.nerf:build_nerf",
+        defaults=_density("rff", rff_features=32, rff_sigma=1.0, photometric_loss="cauchy", cauchy_scale=0.1),
+        description="NeRF with Gaussian random Fourier features (sigma = 1) of the point, beside a planar grid"),
     "gaussnerf": ModelSpec(
         "lunar_satnerf.models.nerf:build_nerf", defaults=_density("none", activation="gaussian"),
         description="NeRF without a frequency encoding of the point, Gaussian activations (GARF)"),

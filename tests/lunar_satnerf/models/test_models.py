@@ -274,7 +274,7 @@ def test_the_cauchy_loss_is_the_squared_error_for_small_residuals_and_logarithmi
     target = torch.tensor([0.3, 0.1], dtype=torch.float64)
     radiance = torch.tensor([0.301, 0.6], dtype=torch.float64, requires_grad=True)
     res = SimpleNamespace(channels={"radiance": radiance})
-    mse_net = build_model(make_config("nerf", "draft", **tiny), _scene())
+    mse_net = build_model(make_config("nerf", "draft", photometric_loss="mse", **tiny), _scene())
     net = build_model(make_config("nerf", "draft", photometric_loss="cauchy", cauchy_scale=0.05, **tiny), _scene())
     loss, terms = net.photometric_loss(res, target)
     expect = 0.5 * (0.0025 * math.log1p((0.001 / 0.05) ** 2) + 0.0025 * math.log(101.0))
@@ -285,3 +285,11 @@ def test_the_cauchy_loss_is_the_squared_error_for_small_residuals_and_logarithmi
     assert float(radiance.grad[1]) == pytest.approx(0.5 * 2 * 0.5 / 101.0, rel=1e-9)
     with pytest.raises(ConfigError, match="photometric_loss 'cauchy' would be ignored"):
         build_model(make_config("satnerf", "draft", photometric_loss="cauchy", **tiny), _scene())
+    # NeRF-PE and NeRF-RFF default to it (they have no shadow term), the seed's architecture not
+    for model in ("nerf", "rff"):
+        cfg = make_config(model)
+        assert (cfg.options.photometric_loss, cfg.options.cauchy_scale) == ("cauchy", 0.1)
+        assert make_config(model, architecture="seed").options.photometric_loss == "mse"
+    assert make_config("rff").encoding.rff_sigma == 1.0
+    assert make_config("rff", architecture="seed").encoding.rff_sigma == 6.0
+    assert make_config("gaussnerf").options.photometric_loss == "mse"

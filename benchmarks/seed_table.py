@@ -326,13 +326,14 @@ DISCUSSION = """Why the numbers differ, and what they measure:
   points, within three postings; a signed mean near zero can hide a large spread, so the mean
   absolute distance and the DEM MAE are given beside it.
 - **COLMAP.** The views share one Sun so that features match. On the orbital ring (0.033 deg field of
-  view at 617 km) the cameras are affine to a few parts in 10^4, the hardest case for a perspective
-  reconstruction: every pair of views verifies (thousands of inliers, a calibrated two-view
-  geometry), yet each initial pair COLMAP tries triangulates no point ("bad initial pair", also
-  with its start angle lowered to 1 deg and its initial error bound raised tenfold), as the
-  relative pose of two affine views is not fixed by their matches (the bas-relief ambiguity).
-  Where COLMAP fails the row says why instead of guessing poses; an affine reconstruction
-  (factorisation) would be the tool for this rig, and is not built.
+  view at 617 km) the cameras are affine to a few parts in 10^4. COLMAP calls a camera whose focal
+  length exceeds 10 image widths "bogus" (a guard for self-calibration) and would not start a
+  reconstruction with it: every initial pair "triangulated no point", which we first read as the
+  bas-relief ambiguity of affine views. `lunar-dem poses` widens the guard to the known intrinsics'
+  own ratio (1713 here), and COLMAP's incremental mapper then registers the whole ring. Its
+  centres are fixed well across the line of sight and poorly along it (a near-affine view fixes
+  the direction to the scene, hardly the distance), so their errors in metres are large where the
+  rotations' are small; the registration's similarity absorbs most of it.
 - **Published S-NeRF numbers** come from real lunar images, not these scenes; they are listed for
   reference only."""
 

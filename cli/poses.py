@@ -25,7 +25,7 @@ cannot register are reported and left out. Needs pycolmap (pip install 'lunar-sa
 
 
 def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
-    from lunar_satnerf.poses import PoseOptions
+    from lunar_satnerf.poses import AFFINE_FOV_DEG, PoseOptions
 
     defaults = {f.name: f.default for f in dataclasses.fields(PoseOptions)}
     p = subparsers.add_parser(
@@ -41,6 +41,11 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out directory")
     g = p.add_argument_group("COLMAP")
     g.add_argument("--method", choices=("colmap",), default=defaults["method"], help="pose estimator (default %(default)s)")
+    g.add_argument("--mapper", choices=("auto", "incremental", "affine"), default=defaults["mapper"],
+                   help="how the reconstruction starts: COLMAP's incremental mapper, or an affine factorisation "
+                        "of the tracks refined by COLMAP's triangulator and bundle adjuster (orbital frame "
+                        "cameras); auto: affine below a %s-deg field of view (default %%(default)s)"
+                        % AFFINE_FOV_DEG)
     g.add_argument("--intrinsics", choices=("known", "refine"), default=defaults["intrinsics"],
                    help="known: the dataset cameras' focal length and principal point, held fixed; refine: "
                         "refined by the bundle adjustment (default %(default)s)")
@@ -60,7 +65,7 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
 def run(args) -> int:
     from lunar_satnerf.poses import PoseOptions, estimate_poses
 
-    opts = PoseOptions(method=args.method, intrinsics=args.intrinsics, peak_threshold=args.peak_threshold,
+    opts = PoseOptions(method=args.method, mapper=args.mapper, intrinsics=args.intrinsics, peak_threshold=args.peak_threshold,
                        max_features=args.max_features, min_matches=args.min_matches, seed=args.seed,
                        threads=args.threads, overwrite=args.overwrite)
     if args.quiet or not args.verbose:

@@ -58,12 +58,19 @@ from .errors import SatNerfError
 from .staging import staged_folder
 
 __all__ = ["PoseOptions", "PoseResult", "PoseError", "estimate_poses", "umeyama", "rotation_angle_deg",
-           "pose_errors", "load_pycolmap", "focal_length_ratio_bound"]
+           "pose_errors", "load_pycolmap", "focal_length_ratio_bound", "field_of_view_deg", "resolve_mapper",
+           "AFFINE_FOV_DEG"]
 
 log = logging.getLogger("lunar_satnerf.poses")
 
 #: the smallest number of images a reconstruction is attempted from
 MIN_IMAGES = 3
+
+#: widest field of view (degrees) at which ``mapper="auto"`` starts from an affine factorisation:
+#: below it perspective shifts the image by under a hundredth of its own size, and one pair of
+#: views no longer fixes its relative pose (the seed's orbital ring, 0.033 deg: COLMAP's mapper
+#: converged to a ring 1-5 deg and ~20 km off at 1 px of reprojection error)
+AFFINE_FOV_DEG = 0.5
 
 
 class PoseError(SatNerfError):
@@ -76,6 +83,11 @@ class PoseOptions:
 
     #: pose estimator (only ``colmap``)
     method: str = "colmap"
+    #: how COLMAP's reconstruction starts: ``incremental`` (its mapper, from one pair of views),
+    #: ``affine`` (an affine factorisation of the tracks seen in every view, then COLMAP's point
+    #: triangulator and bundle adjuster: :mod:`lunar_satnerf.affine_sfm`), or ``auto``: affine
+    #: where the cameras' field of view is below ``AFFINE_FOV_DEG`` (orbital frame cameras)
+    mapper: str = "auto"
     #: ``known``: the dataset cameras' intrinsics, held fixed; ``refine``: refined by the bundle adjustment
     intrinsics: str = "known"
     #: SIFT peak threshold (COLMAP's default 0.0067 finds ~100 features in a 256 px lunar image, 0.002 ~550)
@@ -94,6 +106,8 @@ class PoseOptions:
     def check(self) -> None:
         if self.method != "colmap":
             raise PoseError(f"unknown pose method {self.method!r}; use colmap")
+        if self.mapper not in ("auto", "incremental", "affine"):
+            raise PoseError(f"mapper must be 'auto', 'incremental' or 'affine', got {self.mapper!r}")
         if self.intrinsics not in ("known", "refine"):
             raise PoseError(f"intrinsics must be 'known' or 'refine', got {self.intrinsics!r}")
         if not (0.0 < self.peak_threshold < 1.0 and self.max_features >= 100 and self.min_matches >= 5):
@@ -265,17 +279,10 @@ def _reconstruct(pc, ds, cams, work: Path, opts: PoseOptions):
             f"no image pair of {ds.root.name} matched: the sun directions are too different ({_sun_spread(ds)}) "
             f"or the texture too low for SIFT (keypoints per image: {stats['keypoints']}); use overlapping images "
             "under similar suns (simulate --sun AZ,EL), larger images, or a lower --peak-threshold")
-    mapping = pc.IncrementalPipelineOptions()
-    mapping.num_threads = opts.threads
-    mapping.random_seed = opts.seed
-    mapping.min_model_size = MIN_IMAGES
-    mapping.min_num_matches = opts.min_matches
-    mapping.max_focal_length_ratio = focal_length_ratio_bound(cams)
-    refine = opts.intrinsics == "refine"
-    mapping.ba_refine_focal_length = refine
-    mapping.ba_refine_principal_point = refine
-    mapping.ba_refine_extra_params = refine
+    mapping = _mapping_options(pc, cams, opts)
     (work / "sparse").mkdir()
+    if resolve_mapper(opts.mapper, cams) == "affine":
+        return _affine_reconstruction(pc, ds, cams, work, opts, mapping), stats
     models = pc.incremental_mapping(work / "db.db", work / "images", work / "sparse", mapping)
     sizes = sorted((int(m.num_reg_images()) for m in models.values()), reverse=True)
     if not sizes:
@@ -286,6 +293,83 @@ def _reconstruct(pc, ds, cams, work: Path, opts: PoseOptions):
         raise PoseError(f"the reconstruction split into {len(sizes)} pieces of {sizes} images that share no "
                         "points, so they cannot be placed in one frame; add views that overlap both groups")
     return next(iter(models.values())), stats
+
+
+def field_of_view_deg(cam) -> float:
+    """A pinhole camera's widest field of view, degrees."""
+    return math.degrees(2.0 * max(math.atan(0.5 * int(cam.width) / float(cam.K[0, 0])),
+                                  math.atan(0.5 * int(cam.height) / float(cam.K[1, 1]))))
+
+
+def resolve_mapper(mapper: str, cams) -> str:
+    """``incremental`` or ``affine`` for these cameras (``auto``: :data:`AFFINE_FOV_DEG`)."""
+    if mapper != "auto":
+        return mapper
+    return "affine" if max(field_of_view_deg(c) for c in cams) < AFFINE_FOV_DEG else "incremental"
+
+
+def _mapping_options(pc, cams, opts: PoseOptions):
+    mapping = pc.IncrementalPipelineOptions()
+    mapping.num_threads = opts.threads
+    mapping.random_seed = opts.seed
+    mapping.min_model_size = MIN_IMAGES
+    mapping.min_num_matches = opts.min_matches
+    mapping.max_focal_length_ratio = focal_length_ratio_bound(cams)
+    refine = opts.intrinsics == "refine"
+    mapping.ba_refine_focal_length = refine
+    mapping.ba_refine_principal_point = refine
+    mapping.ba_refine_extra_params = refine
+    return mapping
+
+
+def _looks_at_site(views, ds, cams) -> float:
+    """Mean cosine between each camera's optical axis and its direction to the site once its
+    centres are registered to the dataset's (the wrong mirror image looks away: -1)."""
+    centres = np.stack([-r.T @ t for r, t in views])
+    ref = np.stack([ds.frame.to_local(c.center) for c in cams])
+    s, q, t = umeyama(centres, ref)
+    cos = []
+    for (r, _), c in zip(views, centres):
+        axis = (r @ q.T)[2]
+        placed = s * q @ c + t
+        cos.append(float(axis @ (-placed) / np.linalg.norm(placed)))
+    return float(np.mean(cos))
+
+
+def _affine_reconstruction(pc, ds, cams, work: Path, opts: PoseOptions, mapping):
+    """COLMAP's points and bundle adjustment from the affine factorisation's cameras."""
+    from .affine_sfm import AffineError, affine_cameras, complete_tracks, database_tracks, factorise
+
+    ids, keypoints, tracks = database_tracks(pc, work / "db.db")
+    db = pc.Database.open(str(work / "db.db"))
+    try:
+        images = {int(im.image_id): im for im in db.read_all_images()}
+        db_cams = db.read_all_cameras()
+    finally:
+        db.close()
+    index = [int(Path(images[i].name).stem) for i in ids]
+    try:
+        motion, _, centroids = factorise(complete_tracks(keypoints, tracks))
+    except AffineError as exc:
+        raise PoseError(f"COLMAP's matches give no affine reconstruction: {exc}") from None
+    K = np.stack([cams[i].K for i in index])
+    views = max(affine_cameras(motion, centroids, K), key=lambda v: _looks_at_site(v, ds, [cams[i] for i in index]))
+    rec = pc.Reconstruction()
+    for cam in db_cams:
+        rec.add_camera_with_trivial_rig(cam)
+    for i, kp, (rot, t) in zip(ids, keypoints, views):
+        im = images[i]
+        rec.add_image_with_trivial_frame(pc.Image(name=im.name, keypoints=kp, camera_id=im.camera_id, image_id=i),
+                                         pc.Rigid3d(pc.Rotation3d(rot), t))
+    rec = pc.triangulate_points(rec, work / "db.db", work / "images", work / "sparse", options=mapping)
+    ba = pc.BundleAdjustmentOptions()
+    ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = opts.intrinsics == "refine"
+    for _ in range(2):
+        pc.bundle_adjustment(rec, ba)
+    if rec.num_points3D() == 0:
+        raise PoseError("COLMAP triangulated no point from the affine factorisation's cameras: the matches do not "
+                        "fit one rigid scene")
+    return rec
 
 
 def _image_reprojection(image, rec) -> tuple[float | None, int]:
@@ -365,7 +449,7 @@ def _report(ds, cams, registered, similarity, stats, opts: PoseOptions) -> dict:
     def worst(key):
         return max(r[key] for r in reg)
 
-    return {"method": opts.method, "options": asdict(opts), "dataset": str(ds.root), "gsd_m": ds.gsd_m,
+    return {"method": opts.method, "mapper": resolve_mapper(opts.mapper, cams), "options": asdict(opts), "dataset": str(ds.root), "gsd_m": ds.gsd_m,
             "images": rows, "registered": len(reg), "total": len(rows),
             "max_rotation_error_deg": worst("rotation_error_deg"), "max_centre_error_m": worst("centre_error_m"),
             "max_centre_error_gsd": worst("centre_error_gsd"),

@@ -81,10 +81,20 @@ def test_a_telephoto_rig_registers_although_colmap_calls_its_focal_length_bogus(
     # 0.11 deg measured; the centres are fixed only along the image plane at this near-affine
     # geometry (21.6 GSD along the line of sight)
     assert (r["registered"], r["total"]) == (8, 8) and r["max_rotation_error_deg"] < 0.3, r
-    assert r["mean_reprojection_px"] < 0.5
+    assert r["mean_reprojection_px"] < 0.5 and r["mapper"] == "incremental"     # 0.86 deg: not affine
+    assert poses.field_of_view_deg(cams[0]) == pytest.approx(np.degrees(2 * np.arctan(96 / 12800.0)))
+    # the affine start (what auto picks for orbital frame cameras) does as well here: 0.12 deg
+    a = estimate_poses(tele, tmp_path / "tele_affine", threads=1, mapper="affine").report
+    assert (a["registered"], a["mapper"]) == (8, "affine") and a["max_rotation_error_deg"] < 0.3, a
+    assert a["mean_reprojection_px"] < 0.5 and a["matching"]["points"] > 100
+    assert poses.resolve_mapper("auto", cams) == "incremental"
+    monkeypatch.setattr(poses, "AFFINE_FOV_DEG", 1.0)
+    assert poses.resolve_mapper("auto", cams) == "affine"
+    with pytest.raises(PoseError, match="mapper must be"):
+        estimate_poses(tele, tmp_path / "x", mapper="global")
     monkeypatch.setattr(poses, "focal_length_ratio_bound", lambda cams: 10.0)
     with pytest.raises(PoseError, match="could not start a reconstruction"):
-        estimate_poses(tele, tmp_path / "tele_colmap10", threads=1)
+        estimate_poses(tele, tmp_path / "tele_colmap10", threads=1, mapper="incremental")
 
 
 def test_the_cli_reports_per_image_and_refuses_an_existing_output(hemisphere, estimated, tmp_path, capsys):

@@ -327,13 +327,17 @@ DISCUSSION = """Why the numbers differ, and what they measure:
   absolute distance and the DEM MAE are given beside it.
 - **COLMAP.** The views share one Sun so that features match. On the orbital ring (0.033 deg field of
   view at 617 km) the cameras are affine to a few parts in 10^4. COLMAP calls a camera whose focal
-  length exceeds 10 image widths "bogus" (a guard for self-calibration) and would not start a
-  reconstruction with it: every initial pair "triangulated no point", which we first read as the
-  bas-relief ambiguity of affine views. `lunar-dem poses` widens the guard to the known intrinsics'
-  own ratio (1713 here), and COLMAP's incremental mapper then registers the whole ring. Its
-  centres are fixed well across the line of sight and poorly along it (a near-affine view fixes
-  the direction to the scene, hardly the distance), so their errors in metres are large where the
-  rotations' are small; the registration's similarity absorbs most of it.
+  length exceeds 10 image widths "bogus" (a guard for self-calibration) and would not start with
+  it (every initial pair "triangulated no point"); with that guard widened to the known
+  intrinsics' ratio (1713 here) its incremental mapper registers the whole ring but, starting
+  from one pair of near-affine views whose relative pose the matches do not fix (the bas-relief
+  ambiguity), converges to a distorted ring: rotations 1-5 deg and centres ~20 km off at 1 px of
+  reprojection error, and no build can use it. `lunar-dem poses` therefore starts such rigs
+  (`--mapper auto`: a field of view under 0.5 deg) from an affine factorisation of the tracks
+  every view sees (Tomasi & Kanade), which fixes the rotations from all views at once, and
+  hands those cameras to COLMAP's point triangulator and bundle adjuster. Along the line of
+  sight a near-affine view fixes the distance to the scene only weakly, so the centres' errors
+  in metres are large where the rotations' are small.
 - **Published S-NeRF numbers** come from real lunar images, not these scenes; they are listed for
   reference only."""
 

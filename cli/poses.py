@@ -32,7 +32,8 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
         name,
         help="estimate pinhole camera poses from the images (COLMAP), registered to the dataset's frame",
         description=("Estimate every image's pinhole pose from the images alone with COLMAP (SIFT features, "
-                     "exhaustive matching, incremental mapping), register the reconstruction to the dataset's "
+                     "exhaustive matching, incremental mapping or, for orbital frame cameras, an affine "
+                     "start), register the reconstruction to the dataset's "
                      "frame by the similarity that best maps its camera centres onto the dataset cameras' "
                      "(Umeyama), and write DATASET2 with the estimated cameras and a per-image report."),
         epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)

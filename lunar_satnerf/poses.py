@@ -11,8 +11,13 @@ poses. :func:`estimate_poses` does the same for any dataset of pinhole (frame) i
    distortion), COLMAP ``PINHOLE`` / ``OPENCV`` cameras whose principal point needs no shift: COLMAP
    also puts the centre of the top-left pixel at (0.5, 0.5). With ``intrinsics="refine"`` the
    bundle adjustment refines focal length and principal point too.
-3. **Incremental mapping** (``pycolmap.incremental_mapping``): poses and points in COLMAP's own
-   frame, up to a similarity.
+3. **Mapping**, in COLMAP's own frame, up to a similarity: its incremental mapper
+   (``pycolmap.incremental_mapping``), or, for near-orthographic views (``mapper="affine"``, and
+   ``auto`` below :data:`AFFINE_FOV_DEG`), an affine factorisation of the tracks every view sees
+   whose cameras COLMAP's point triangulator and bundle adjuster then refine
+   (:mod:`lunar_satnerf.affine_sfm`: one pair of near-affine views does not fix its relative
+   pose, all of them together do). Either way COLMAP's guard on focal length / image size is
+   widened to the known cameras' own (:func:`focal_length_ratio_bound`).
 4. **Registration.** The similarity ``x = s Q y + T`` that best maps the estimated camera centres
    ``y_i`` onto the centres ``x_i`` of the dataset's cameras (in the site's East-North-Up frame,
    metres), in the least-squares sense of Umeyama (1991) -- as nerfstudio aligns a COLMAP scene:

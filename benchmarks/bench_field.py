@@ -459,9 +459,9 @@ def main(argv=None) -> int:
         snaps = [float(s) for s in args.snapshots.split(",") if s]
         args.data.mkdir(parents=True, exist_ok=True)
         tag = "_".join(models) or "none"
-        save_rows(args.rows, f"meta__{tag}", {"machine": cpu_model("unknown CPU"), "torch": torch.__version__,
-                                              "threads": args.threads, "clock": args.clock,
-                                              "argv": sys.argv[1:]})
+        meta_name = f"meta__{args.presets.replace(',', '_')}_{tag}"
+        save_rows(args.rows, meta_name, {"machine": cpu_model("unknown CPU"), "torch": torch.__version__,
+                                         "threads": args.threads, "clock": args.clock, "argv": sys.argv[1:]})
         for preset in [p for p in args.presets.split(",") if p]:
             path = simulate_preset(preset, args.data, args.views, args.size, args.seed)
             if not args.skip_throughput and preset == "large":

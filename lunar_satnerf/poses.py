@@ -358,7 +358,8 @@ def _affine_reconstruction(pc, ds, cams, work: Path, opts: PoseOptions, mapping)
     except AffineError as exc:
         raise PoseError(f"COLMAP's matches give no affine reconstruction: {exc}") from None
     K = np.stack([cams[i].K for i in index])
-    views = max(affine_cameras(motion, centroids, K), key=lambda v: _looks_at_site(v, ds, [cams[i] for i in index]))
+    ordered = [cams[i] for i in index]
+    views = max(affine_cameras(motion, centroids, K), key=lambda v: _looks_at_site(v, ds, ordered))
     rec = pc.Reconstruction()
     for cam in db_cams:
         rec.add_camera_with_trivial_rig(cam)

@@ -272,12 +272,13 @@ def _table(rows, cols) -> list[str]:
     return lines
 
 
+#: metres to three significant figures: `small`'s errors are millimetres, `large`'s metres
 ACC_COLS = [("model", "model", "{}"), ("budget_s", "budget (s)", "{:.0f}"), ("at_s", "scored at (s)", "{:.0f}"),
             ("steps", "steps", "{:d}"), ("steps_per_s", "steps/s", "{:.2f}"),
-            ("samples_per_step", "samples/step", "{:d}"), ("mae", "MAE (m)", "{:.2f}"),
-            ("mae_gsd", "MAE (GSD)", "{:.2f}"), ("nmad", "NMAD (m)", "{:.2f}"), ("bias", "bias (m)", "{:+.2f}"),
-            ("plane_l1_mae", "L1 plane MAE (m)", "{:.2f}"), ("flat_nmad", "flat-start NMAD (m)", "{:.2f}"),
-            ("coverage_central", "coverage", "{:.3f}"), ("signed_distance_m", "mean signed dist. (m)", "{:+.2f}"),
+            ("samples_per_step", "samples/step", "{:d}"), ("mae", "MAE (m)", "{:.3g}"),
+            ("mae_gsd", "MAE (GSD)", "{:.2f}"), ("nmad", "NMAD (m)", "{:.3g}"), ("bias", "bias (m)", "{:+.3g}"),
+            ("plane_l1_mae", "L1 plane MAE (m)", "{:.3g}"), ("flat_nmad", "flat-start NMAD (m)", "{:.3g}"),
+            ("coverage_central", "coverage", "{:.3f}"), ("signed_distance_m", "mean signed dist. (m)", "{:+.3g}"),
             ("test_psnr", "test PSNR (dB)", "{:.2f}"), ("test_ssim", "test SSIM", "{:.3f}"),
             ("history", "curve records", "{:d}")]
 

@@ -469,6 +469,12 @@ def collect(works: list[Path]) -> tuple[list[dict], dict]:
     return rows, scenes
 
 
+def trained_budget(rows: list[dict]) -> str:
+    """The training budgets the saved rows ran for (a collecting run trains nothing itself)."""
+    budgets = sorted({round(float(r["train_s"])) for r in rows if r.get("train_s")})
+    return ", ".join(f"{b} s" for b in budgets) or "none"
+
+
 def spent_seconds(rows: list[dict], scenes: dict) -> float:
     """What the table cost: every scene's simulation and COLMAP run and every row's build, as
     saved (so a table collected from several processes counts them all, not the collecting run)."""
@@ -501,7 +507,8 @@ def main(argv=None) -> int:
                   f"MAE {fmt(row.get('mae_gsd'), 2)} GSD", flush=True)
     rows, scenes = collect(works)
     meta = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine_text(args.threads),
-            "budget": f"{args.seconds:.0f} s" + (f", {args.iters} iterations" if args.iters else ""),
+            "budget": trained_budget(rows) if args.collect else (f"{args.seconds:.0f} s"
+                                                                  + (f", {args.iters} iterations" if args.iters else "")),
             "quality": args.quality, "smoke": args.smoke, "total_s": spent_seconds(rows, scenes),
             "collected_from": [str(w) for w in works]}
     for path in write_report(rows, scenes, meta, args.docs):

@@ -129,3 +129,9 @@ def test_a_failed_pose_estimation_is_tried_again_and_its_rows_rerun(seed_table, 
     ok.write_text(json.dumps({"poses": "colmap", "status": "ok"}))
     assert seed_table.stale_row(failed, info) and not seed_table.stale_row(ok, info)
     assert not seed_table.stale_row(failed, {**info, "colmap": None})
+
+
+def test_a_collected_table_states_the_budgets_its_rows_trained_for(seed_table):
+    rows = [{"train_s": 180.1}, {"status": "not run"}, {"train_s": 179.8}, {"train_s": 5.02}]
+    assert seed_table.trained_budget(rows) == "5 s, 180 s"
+    assert seed_table.trained_budget([{"status": "not run"}]) == "none"

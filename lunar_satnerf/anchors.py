@@ -1,8 +1,9 @@
 """Absolute anchors of every field model: LOLA shots and triangulated tie points.
 
 Anchors are points of the scene whose position is known independently of the field: laser
-altimetry shots (``"lola"``) and features matched between the training images and triangulated
-by the camera layer (``"tiepoints"``). Each model uses them its own way (the ``surface`` model
+altimetry shots (``"lola"``), features matched between the training images and triangulated
+by the camera layer (``"tiepoints"``) and the dataset's control heights (``"control"``,
+:mod:`lunar_satnerf.control`). Each model uses them its own way (the ``surface`` model
 as height anchors, :mod:`lunar_satnerf.surface.anchors`; the density and distance models as
 depth supervision along camera rays, :mod:`lunar_satnerf.depth`), but they are read here, once,
 from the dataset:
@@ -36,8 +37,9 @@ __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_s
            "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints", "tiepoint_images",
            "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
 
-#: the anchors the models know, in their default order
-ANCHOR_NAMES = ("tiepoints", "lola")
+#: the anchors the models know, in their default order (``control``: the dataset's control
+#: heights, :mod:`lunar_satnerf.control`; used only where the dataset lists them)
+ANCHOR_NAMES = ("tiepoints", "lola", "control")
 
 #: triangulation: rays meeting at less than this angle (degrees) give no point
 MIN_TRIANGULATION_ANGLE_DEG = 0.5

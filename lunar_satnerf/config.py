@@ -204,9 +204,10 @@ class DensityOptions:
                           gt=0)
     ground_cells: int = _f(0, "cells per side of the learnable coarse ground the ground term starts from "
                               "(lunar_satnerf.ground; 0: the anchors' plane, fixed)", ge=0)
-    anchors: tuple = _f(("lola", "tiepoints"), "absolute anchors of depth supervision (DS-NeRF): LOLA shots "
-                                               "and / or triangulated tie points; () for none",
-                        ("lola", "tiepoints"))
+    anchors: tuple = _f(("lola", "tiepoints", "control"), "absolute anchors of depth supervision (DS-NeRF): LOLA "
+                                                          "shots, triangulated tie points and / or the dataset's "
+                                                          "control heights; () for none",
+                        ("lola", "tiepoints", "control"))
     depth_weight: float = _f(0.05, "weight of the depth-supervision loss on anchor rays (0: off)", ge=0)
     depth_rays: int = _f(256, "anchor rays rendered per step for depth supervision", ge=1)
     depth_sigma_gsd: float = _f(0.5, "floor of an anchor ray's depth standard deviation, in GSD", gt=0)

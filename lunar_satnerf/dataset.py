@@ -10,6 +10,7 @@ Layout::
     DATASET/images/*.tif      single-band images, uint16 DN or float32 I/F
     DATASET/cameras/*.json    camera files (or *_rpc.txt), read by cameras.load_camera
     DATASET/altimetry/*.csv   LOLA shots (PDS ODE RDR CSV columns)
+    DATASET/control/*.csv     control heights (optional, lunar_satnerf.control)
     DATASET/truth/            simulated datasets only
 """
 
@@ -36,7 +37,7 @@ FORMAT_VERSION = 1
 _TOP_REQUIRED = {"site", "altitude_range", "gsd_m", "images"}
 _TOP_OPTIONAL = {
     "format", "version", "body", "bounds", "effects", "effect_seconds", "reflectance",
-    "altimetry", "altimetry_holdout", "altimetry_precision", "truth", "generator", "notes",
+    "altimetry", "altimetry_holdout", "altimetry_precision", "control_heights", "truth", "generator", "notes",
 }
 _HOLDOUT_KEYS = {"tracks", "every", "seed", "rule"}
 _PRECISION_KEYS = {"range_sigma_m", "horizontal_sigma_m"}
@@ -128,6 +129,8 @@ class Dataset:
     altimetry: list[Path] = field(default_factory=list)
     altimetry_holdout: dict = field(default_factory=dict)
     altimetry_precision: dict = field(default_factory=dict)
+    #: the control-height CSV (:mod:`lunar_satnerf.control`), or None
+    control_heights: Path | None = None
     truth: dict = field(default_factory=dict)
 
     # ---- geometry ---------------------------------------------------------------------------
@@ -398,13 +401,15 @@ def parse_manifest(root, manifest: dict, check_files: bool = True, where: str | 
 
     holdout = _holdout(manifest.get("altimetry_holdout"), alt_files, altimetry, where)
     precision = _precision(manifest.get("altimetry_precision"), where)
+    control = manifest.get("control_heights")
+    control = None if control is None else resolve(control, where, "control_heights")
     truth = _truth(manifest.get("truth", {}), where, resolve)
 
     return Dataset(
         root=root, manifest=manifest, body=body, site=(lon, lat, h0), altitude_range=alt, gsd_m=gsd,
         images=records, bounds=bounds, effects=list(effects), effect_seconds=dict(effect_seconds),
         reflectance=manifest.get("reflectance"), altimetry=altimetry, altimetry_holdout=holdout,
-        altimetry_precision=precision, truth=truth,
+        altimetry_precision=precision, control_heights=control, truth=truth,
     )
 
 
@@ -426,6 +431,8 @@ def absolute_manifest(ds: Dataset, cameras=None) -> dict:
             entry["shadow_mask"] = str(rec.shadow_mask)
     if "altimetry" in m:
         m["altimetry"] = [str(p) for p in ds.altimetry]
+    if ds.control_heights is not None:
+        m["control_heights"] = str(ds.control_heights)
     if "altimetry_holdout" in m:
         m["altimetry_holdout"] = dict(m["altimetry_holdout"])
         m["altimetry_holdout"]["tracks"] = {str(p): sorted(t) for p, t in ds.altimetry_holdout.items()}

@@ -2,7 +2,8 @@
 
 DS-NeRF (Deng et al. 2022) supervises a NeRF with sparse 3-D points: each point seen from a
 camera gives a ray whose termination depth is known. Here the points are the dataset's anchors
-(:mod:`lunar_satnerf.anchors`): LOLA shots and triangulated tie points. For every anchor and
+(:mod:`lunar_satnerf.anchors`): LOLA shots, triangulated tie points and control heights (with
+their own sigma, :mod:`lunar_satnerf.control`). For every anchor and
 every training camera that images it, :func:`anchor_rays` makes the camera ray through the
 anchor's projection, normalised like the training rays, with
 
@@ -115,6 +116,21 @@ def _lola_points(dataset, norm, bounds) -> tuple[np.ndarray, np.ndarray, dict]:
     return xyz, np.full(int(inside.sum()), sigma), info
 
 
+def _control_points(dataset, norm, bounds) -> tuple[np.ndarray, np.ndarray, dict]:
+    from cameras import lonlat_to_xyz
+
+    from .control import dataset_control_heights
+
+    c = dataset_control_heights(dataset)
+    if c is None or not len(c):
+        return np.zeros((0, 3)), np.zeros(0), {"given": 0, "reason": "the dataset lists no control heights"}
+    enu = norm.frame.lonlat_to_local(c.lon, c.lat, c.height_m)
+    e0, e1, n0, n1 = bounds
+    inside = (enu[:, 0] >= e0) & (enu[:, 0] <= e1) & (enu[:, 1] >= n0) & (enu[:, 1] <= n1)
+    info = {"given": len(c), "outside_scene": int((~inside).sum())}
+    return lonlat_to_xyz(c.lon[inside], c.lat[inside], c.height_m[inside], dataset.body), c.sigma_m[inside], info
+
+
 def _tiepoint_points(dataset, train_images, gsd_m: float) -> tuple[np.ndarray, np.ndarray, dict]:
     from .anchors import triangulated_tiepoints
 
@@ -155,7 +171,7 @@ def _rays_through(points, sigma_h, cams, images, norm, floor_m: float):
 
 
 def anchor_rays(dataset, norm, names, train_images, *, floor_gsd: float = 0.5) -> AnchorRays:
-    """The anchor rays of ``names`` (``"lola"``, ``"tiepoints"``) for the training cameras.
+    """The anchor rays of ``names`` (``"lola"``, ``"tiepoints"``, ``"control"``) for the training cameras.
 
     Parameters
     ----------
@@ -185,6 +201,8 @@ def anchor_rays(dataset, norm, names, train_images, *, floor_gsd: float = 0.5) -
     for name in names:
         if name == "lola":
             pts, sig, inf = _lola_points(dataset, norm, bounds)
+        elif name == "control":
+            pts, sig, inf = _control_points(dataset, norm, bounds)
         else:
             pts, sig, inf = _tiepoint_points(dataset, images, gsd)
         rays, dropped = _rays_through(pts, sig, cams, images, norm, floor_gsd * gsd) if len(pts) else ({}, 0)

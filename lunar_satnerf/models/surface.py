@@ -74,7 +74,7 @@ from ..surface.heightfield import FeatureField, HeightField, coarse_to_fine_weig
 from ..surface.shading import direct_reflectance, surface_normal
 from ..surface.visibility import SUN_ANGULAR_RADIUS_DEG, find_horizon, horizon_distances, sun_visibility
 from ..anchors import ANCHOR_NAMES, check_anchor_names
-from ..surface.preparation import (estimate_albedo, lola_height_anchors, median_phase, noise_weights,
+from ..surface.preparation import (control_height_anchors, estimate_albedo, lola_height_anchors, median_phase, noise_weights,
                                    saturation_levels, tiepoint_height_anchors)
 from .base import FieldModel, LossContext, SceneInfo
 
@@ -125,6 +125,8 @@ class SurfaceOptions:
     exposure: str = _f("auto", "per-image gain and offset: auto (on for real data, whose effects are not declared)",
                        ("auto", "on", "off"))
     lola_weight: float = _f(0.05, "weight of the LOLA anchor loss (mean pseudo-Huber of standardised residuals)", ge=0)
+    control_weight: float = _f(0.05, "weight of the control-height anchor loss (mean pseudo-Huber of standardised "
+                                     "residuals; the points' own sigma, no floor)", ge=0)
     lola_track_sigma_m: float = _f(1.0, "radial error of each LOLA track, metres: every track's shots share a "
                                         "height offset, learned under a Gaussian prior of this standard deviation "
                                         "(LOLA's orbits after crossover adjustment: 0.5-1 m, Mazarico et al. 2012; "
@@ -564,11 +566,12 @@ class SurfaceField(FieldModel):
         return loss, {"mse": mse.detach()}
 
     def auxiliary_losses(self, ctx: LossContext) -> dict:
-        """Anchor losses (``anchor_lola``, ``anchor_tiepoints``) and the curvature prior."""
+        """Anchor losses (``anchor_lola``, ``anchor_tiepoints``, ``anchor_control``) and the curvature prior."""
         out = {}
         hev = self._step_evaluator if self._step_evaluator is not None else self.height.evaluator()
         self._step_evaluator = None
-        weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight}
+        weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight,
+                   "control": self.opts.control_weight}
         for a in self.anchors:
             w = weights.get(a.kind, 0.0)
             if w > 0 and len(a):
@@ -728,7 +731,8 @@ class SurfaceField(FieldModel):
         terms = [(curv, n_all * self.opts.curvature_weight * self._gsd_u ** 2 /
                   (sigma_i2 * knots)),
                  (slope_operator(ny, nx, dx, dy), n_all * self.opts.slope_weight / (sigma_i2 * knots))]
-        weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight}
+        weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight,
+                   "control": self.opts.control_weight}
         for anc in self.anchors:
             if len(anc) and anc.mode == "points" and weights.get(anc.kind, 0.0) > 0:
                 hs = self.height.evaluator()(anc.xy, order=1)
@@ -828,6 +832,8 @@ def build_surface(config, scene: SceneInfo) -> SurfaceField:
     for name in names:
         if name == "lola":
             anc, why = lola_height_anchors(ds, norm, opts)
+        elif name == "control":
+            anc, why = control_height_anchors(ds, norm)
         else:
             anc, why = tiepoint_height_anchors(ds, norm, opts, scene.train_images)
         if anc is None:

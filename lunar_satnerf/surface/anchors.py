@@ -54,7 +54,7 @@ import torch
 from ..anchors import LOLA_FOOTPRINT_RADIUS_M, LOLA_RANGE_SIGMA_M
 from ..errors import ConfigError
 
-__all__ = ["HeightAnchors", "pseudo_huber", "lola_anchors", "tiepoint_anchors", "flag_outliers",
+__all__ = ["HeightAnchors", "pseudo_huber", "lola_anchors", "tiepoint_anchors", "control_anchors", "flag_outliers",
            "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "OUTLIER_K"]
 
 #: a shot whose first-fit residual exceeds this many NMADs (or floors) is an outlier
@@ -327,6 +327,18 @@ def dataset_altimetry_datum(dataset, norm) -> float | None:
         return None
     anc = lola_anchors(*dataset_altimetry_shots(dataset), norm)
     return anc.median_height() if len(anc) else None
+
+
+def control_anchors(points, norm, *, bounds_local=None) -> HeightAnchors:
+    """Control heights (:class:`lunar_satnerf.control.ControlHeights`) as height anchors of kind
+    ``"control"``: every point's height with the sigma it carries (no floor, no outlier flags:
+    the file says how good each point is), ``sigma_xy = 0``; points outside ``bounds_local``
+    (default: the normalisation's lateral bounds) are dropped and counted."""
+    if bounds_local is None:
+        bounds_local = (*norm.east, *norm.north)
+    n = len(points)
+    enu = norm.frame.lonlat_to_local(points.lon, points.lat, points.height_m) if n else np.zeros((0, 3))
+    return _from_local("control", enu, points.sigma_m, np.zeros(n), norm, bounds_local, {"given": n})
 
 
 def tiepoint_anchors(points_body, reprojection_px, angle_deg, norm, *, gsd_m: float,

@@ -3,8 +3,9 @@
 Read once when the model is built (:func:`lunar_satnerf.models.surface.build_surface`), never
 while it trains:
 
-* height anchors from LOLA shots and triangulated tie points (:func:`lola_height_anchors`,
-  :func:`tiepoint_height_anchors`; :mod:`lunar_satnerf.surface.anchors`);
+* height anchors from LOLA shots, triangulated tie points and control heights
+  (:func:`lola_height_anchors`, :func:`tiepoint_height_anchors`, :func:`control_height_anchors`;
+  :mod:`lunar_satnerf.surface.anchors`);
 * each image's saturation level (:func:`saturation_levels`) and inverse-noise weight
   (:func:`noise_weights`, Immerkaer's 1996 noise estimator);
 * a starting albedo (:func:`estimate_albedo`);
@@ -17,9 +18,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..models.base import SceneInfo
-from .anchors import dataset_altimetry_shots, lola_anchors, tiepoint_anchors
+from .anchors import control_anchors, dataset_altimetry_shots, lola_anchors, tiepoint_anchors
 
-__all__ = ["lola_height_anchors", "tiepoint_height_anchors", "saturation_levels", "noise_weights",
+__all__ = ["lola_height_anchors", "tiepoint_height_anchors", "control_height_anchors", "saturation_levels", "noise_weights",
            "estimate_albedo", "median_phase", "SATURATION_BITS", "SATURATED_SHARE", "IMMERKAER_MASK"]
 
 #: bit depths whose full-scale count 2^k - 1 marks a saturated DN
@@ -50,6 +51,19 @@ def lola_height_anchors(dataset, norm, opts):
                        sigma_range_m=range_sigma, footprint_radius_m=footprint, track=track)
     if len(anc) == 0:
         return None, f"none of the {anc.info.get('given', 0)} altimetry shots falls inside the scene's bounds"
+    return anc, None
+
+
+def control_height_anchors(dataset, norm):
+    """The dataset's control heights (:mod:`lunar_satnerf.control`) as anchors, or ``(None, reason)``."""
+    from ..control import dataset_control_heights
+
+    points = dataset_control_heights(dataset)
+    if points is None:
+        return None, "the dataset lists no control heights"
+    anc = control_anchors(points, norm)
+    if len(anc) == 0:
+        return None, f"none of the {len(points)} control heights falls inside the scene's bounds"
     return anc, None
 
 

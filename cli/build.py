@@ -58,8 +58,9 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                    help="accept scene.json paths that leave the dataset folder (../, absolute, symlinks)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--anchors", default=None,
-                   help="absolute anchors, comma-separated from tiepoints,lola: the surface model's height "
-                        "anchors, the other models' depth supervision ('' for none; default both)")
+                   help="absolute anchors, comma-separated from tiepoints,lola,control (control: the dataset's "
+                        "control heights): the surface model's height anchors, the other models' depth "
+                        "supervision ('' for none; default all)")
     p.add_argument("--lola-holdout", type=int, default=LOLA_HOLDOUT_EVERY, metavar="K",
                    help=f"hold out every K-th LOLA track (seeded by --seed) from anchoring: the report's "
                         f"independent check (default {LOLA_HOLDOUT_EVERY}; 0 for none)")
@@ -78,6 +79,9 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                         "and writes OUT/tiles/ROW_COL/; the budgets apply per tile")
     t.add_argument("--tile-overlap", type=float, default=0.0, metavar="METRES",
                    help="width of the strip two neighbouring tiles share, feathered in the mosaic (default 0)")
+    t.add_argument("--tile-seams", default="anchored", choices=("anchored", "independent"),
+                   help="anchored (default): tiles train in four waves, each anchored on its finished "
+                        "neighbours' heights in their overlap; independent: all at once")
     t.add_argument("--workers", type=int, default=None,
                    help="local Dask worker processes (default one per core, at most one per tile)")
     t.add_argument("--threads-per-worker", type=int, default=1, help="threads (and torch threads) per worker (default 1)")
@@ -109,11 +113,13 @@ def _tile_options(args):
 
     if args.tile_size is None:
         given = [f for f, v in (("--workers", args.workers), ("--scheduler", args.scheduler)) if v is not None]
+        if args.tile_seams != "anchored":
+            given.append("--tile-seams")
         if given or args.tile_overlap:
             raise ConfigError(f"{(given or ['--tile-overlap'])[0]} applies to tiled builds only; give --tile-size METRES")
         return None
     tiles = TileOptions(size_m=args.tile_size, overlap_m=args.tile_overlap, workers=args.workers,
-                        threads_per_worker=args.threads_per_worker, scheduler=args.scheduler)
+                        threads_per_worker=args.threads_per_worker, scheduler=args.scheduler, seams=args.tile_seams)
     tiles.check()
     return tiles
 
@@ -125,7 +131,7 @@ def tiled_summary(report: dict) -> str:
     for it in items:
         counts[it.get("status", "?")] = counts.get(it.get("status", "?"), 0) + 1
     lines = [f"built {', '.join(report['products'].values())} from {len(items)} tiles ("
-             + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) + ")"]
+             + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) + f"; seams {report['tiles'].get('seams', '?')})"]
     for f in report.get("tiles_failed", []):
         lines.append(f"tile {f['name']} FAILED: {f['error']}  (rerun with --resume to build only what is missing)")
     for s in report.get("seams", []):

@@ -10,8 +10,10 @@ The stages (each timed in ``report.json``'s ``timings``):
     the tile grid (:func:`lunar_satnerf.tiles.tile_grid`); each tile seen by a training camera gets
     a manifest in ``OUT/tile_datasets/<row>_<col>/`` and a task (:func:`lunar_satnerf.tiles.run_tile`)
     that builds it into ``OUT/tiles/<row>_<col>/`` with the same options (budgets apply per tile);
-    the tasks run on Dask (:mod:`lunar_satnerf.distributed`). With ``resume`` the tiles whose
-    report exists are kept, the others continued from their checkpoints or built;
+    the tasks run on Dask (:mod:`lunar_satnerf.distributed`), wave by wave with ``seams="anchored"``
+    (each tile of a later wave anchored on its finished neighbours' heights in their overlap,
+    :mod:`lunar_satnerf.tileseams`; ``seam_control_points`` in its record). With ``resume`` the
+    tiles whose report exists are kept, the others continued from their checkpoints or built;
 ``mosaic``
     in every overlap of two finished neighbours the count, mean and RMS of their DEM difference
     (``seams_unaligned``); the tiles' vertical offsets solved jointly from those means
@@ -164,14 +166,50 @@ def _mosaic(out: Path, stage: Path, done: dict, grid, gsd: float, tags: dict) ->
     return written, {"seams": seams, "seams_unaligned": raw, "tile_offsets_m": offsets}, mosaic_dem
 
 
-def _run(jobs: list, tiles, client) -> dict:
+def _run(jobs: list, tiles, client, ds, out: Path, records: list) -> dict:
+    """Run the tile tasks wave by wave (:mod:`lunar_satnerf.tileseams`); ``{name: (status, value)}``."""
     from .distributed import open_client, run_tasks
     from .tiles import run_tile
+    from .tileseams import tile_wave
 
     if not jobs:
         return {}
-    with open_client(tiles, len(jobs), client) as c:
-        return run_tasks(c, run_tile, jobs, retries=0, threads=int(tiles.threads_per_worker))
+    by_name = {r["name"]: r for r in records}
+    waves: dict = {}
+    for job in jobs:
+        rec = by_name[job.name]
+        rec["wave"] = tile_wave(rec["row"], rec["col"], tiles.seams)
+        waves.setdefault(rec["wave"], []).append(job)
+    finished = {r["name"] for r in records if r.get("status") == "kept"}
+    results: dict = {}
+    with open_client(tiles, max(len(w) for w in waves.values()), client) as c:
+        for wave in sorted(waves):
+            if tiles.seams == "anchored":
+                for job in waves[wave]:
+                    by_name[job.name]["seam_control_points"] = _anchor_on_neighbours(job, by_name, finished, ds,
+                                                                                     out, tiles)
+            done = run_tasks(c, run_tile, waves[wave], retries=0, threads=int(tiles.threads_per_worker))
+            results.update(done)
+            finished |= {name for name, (status, _) in done.items() if status == "done"}
+    return results
+
+
+def _anchor_on_neighbours(job, by_name: dict, finished: set, ds, out: Path, tiles) -> int:
+    """Write the control heights the finished neighbours give ``job``'s tile into its dataset; their count."""
+    from dem import read_raster
+
+    from .pipeline import PRODUCTS
+    from .tileseams import attach_control, neighbour_control
+
+    rec = by_name[job.name]
+    near = [n for n in sorted(finished) if max(abs(by_name[n]["row"] - rec["row"]),
+                                               abs(by_name[n]["col"] - rec["col"])) == 1]
+    dems = [read_raster(out / TILES_DIR / n / PRODUCTS["dem"][0])[:2] for n in near
+            if (out / TILES_DIR / n / PRODUCTS["dem"][0]).is_file()]
+    points = neighbour_control(ds.frame, rec["bounds"], dems, float(tiles.seam_sigma_gsd) * float(ds.gsd_m))
+    n = attach_control(job.dataset, points)
+    log.info("tile %s (wave %d): %d control heights from %d finished neighbours", job.name, rec["wave"], n, len(dems))
+    return n
 
 
 def _finish(out: Path, ds, opts, tiles, records: list, results: dict, grid, posting: float, timings: dict) -> dict:
@@ -213,7 +251,8 @@ def _finish(out: Path, ds, opts, tiles, records: list, results: dict, grid, post
             "software": {"name": "lunar-satnerf", "version": __version__},
             "dataset": str(ds.root),
             "options": {k: v for k, v in asdict(opts).items() if k != "progress"},
-            "tiles": {"size_m": tiles.size_m, "overlap_m": tiles.overlap_m, "scheduler": tiles.scheduler,
+            "tiles": {"size_m": tiles.size_m, "overlap_m": tiles.overlap_m, "seams": tiles.seams,
+                      "seam_sigma_gsd": tiles.seam_sigma_gsd, "scheduler": tiles.scheduler,
                       "workers": tiles.workers, "threads_per_worker": tiles.threads_per_worker, "items": records},
             "tiles_failed": failed,
             "seams": seams["seams"],
@@ -260,7 +299,7 @@ def build_tiled(dataset_dir, out_dir, opts, tiles, client=None) -> dict:
     try:
         t = time.perf_counter()
         jobs, records = _jobs(ds, plan.path, opts, tiles)
-        results = _run(jobs, tiles, client)
+        results = _run(jobs, tiles, client, ds, plan.path, records)
         timings["tiles"] = time.perf_counter() - t
         return _finish(plan.path, ds, opts, tiles, records, results, grid, posting, timings)
     finally:

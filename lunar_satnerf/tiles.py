@@ -58,6 +58,12 @@ class TileOptions:
     connect_timeout_s: float = 5.0
     #: times a tile is started again after its worker died under it
     retries: int = 3
+    #: how neighbouring tiles agree in their overlap (``--tile-seams``, :mod:`lunar_satnerf.tileseams`):
+    #: ``anchored`` trains them in four waves, each tile anchored on its finished neighbours' heights
+    #: there; ``independent`` trains every tile at once
+    seams: str = "anchored"
+    #: standard deviation of those neighbour heights, in GSD
+    seam_sigma_gsd: float = 0.05
 
     def check(self) -> None:
         """Raise :class:`ConfigError` for a value out of range."""
@@ -74,6 +80,13 @@ class TileOptions:
                 raise ConfigError(f"{name} must be a positive integer, got {v!r}")
         if not isinstance(self.retries, int) or self.retries < 0:
             raise ConfigError(f"tile retries must be a non-negative integer, got {self.retries!r}")
+        from .tileseams import SEAM_MODES
+
+        if self.seams not in SEAM_MODES:
+            raise ConfigError(f"--tile-seams must be one of {', '.join(SEAM_MODES)}, got {self.seams!r}")
+        if isinstance(self.seam_sigma_gsd, bool) or not isinstance(self.seam_sigma_gsd, (int, float)) or not (
+                math.isfinite(self.seam_sigma_gsd) and self.seam_sigma_gsd > 0):
+            raise ConfigError(f"the seam control sigma must be a positive number of GSDs, got {self.seam_sigma_gsd!r}")
         if self.scheduler is not None and (not isinstance(self.scheduler, str) or "://" not in self.scheduler):
             raise ConfigError(f"--scheduler must be an address like tcp://HOST:PORT, got {self.scheduler!r}")
 
@@ -154,6 +167,8 @@ def tile_manifest(ds, tile: Tile) -> tuple[dict | None, dict]:
         files = [p for p, path in zip(manifest["altimetry"], ds.altimetry) if _shots_inside(ds, path, tile.bounds)]
         manifest["altimetry"] = [_absolute(root, p) for p in files]
         info["altimetry"] = len(files)
+    if "control_heights" in manifest:
+        manifest["control_heights"] = _absolute(root, manifest["control_heights"])
     truth = manifest.get("truth") or {}
     for k, v in list(truth.items()):
         if k == "shadow_masks":

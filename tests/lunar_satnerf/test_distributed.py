@@ -116,6 +116,32 @@ def test_one_tile_equals_the_untiled_build(ds, tmp_path, local_client):
     assert plain["truth"]["mae"] == pytest.approx(tiled["truth"]["mae"], abs=1e-6)
 
 
+def test_anchored_tiles_meet_their_neighbours(ds, tmp_path, local_client):
+    """2 x 2 tiles of the surface model (300 steps each): trained in four waves, each later tile
+    anchored on its finished neighbours' heights, every seam is under 0.1 GSD before any
+    alignment (measured 0.02-0.09), while tiles trained independently disagree by up to 1.5 GSD
+    before their vertical alignment and still 0.16 GSD after it."""
+    from lunar_satnerf import build
+
+    opts = dict(model="surface", quality="draft", iters=300, posting_m=0.25, progress=False)
+    reports = {mode: build(ds, tmp_path / mode, **opts, client=local_client,
+                           tiles=TileOptions(size_m=2.5, overlap_m=0.5, seams=mode))
+               for mode in ("anchored", "independent")}
+    items = {t["name"]: t for t in reports["anchored"]["tiles"]["items"]}
+    assert {n: t["wave"] for n, t in items.items()} == {"0_0": 0, "0_1": 1, "1_0": 2, "1_1": 3}
+    assert items["0_0"]["seam_control_points"] == 0
+    assert 0 < items["0_1"]["seam_control_points"] < items["1_0"]["seam_control_points"] < items["1_1"][
+        "seam_control_points"]
+    control = (tmp_path / "anchored" / "tile_datasets" / "1_1" / "control.csv")
+    assert control.is_file() and json.loads(control.with_name("scene.json").read_text())["control_heights"] == \
+        "control.csv"
+    worst = {m: max(s["rms_gsd"] for s in r["seams_unaligned"]) for m, r in reports.items()}
+    assert worst["anchored"] < 0.1 and max(s["rms_gsd"] for s in reports["anchored"]["seams"]) < 0.1, worst
+    assert worst["independent"] > 3.0 * worst["anchored"], worst
+    assert reports["independent"]["tiles"]["seams"] == "independent"
+    assert all("wave" in t and t["wave"] == 0 for t in reports["independent"]["tiles"]["items"])
+
+
 def test_unreachable_scheduler_exits_2_in_seconds(ds, tmp_path, capsys):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

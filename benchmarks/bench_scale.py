@@ -16,9 +16,11 @@ earlier rows; the Markdown is rewritten from all rows, so parts can run at diffe
     report's stage times (load, train, extract).
 ``tiles``
     the ``large`` preset (700 x 700 m, 4 pushbroom views of 384 px) built untiled and as 4 x 4
-    tiles (``--tile-size 175 --tile-overlap 25``, the same ``--iters`` per tile) with 1 and 2
-    local workers and once through a ``dask scheduler`` + ``dask worker`` started here: wall
-    time, peak RSS, seam RMS in every overlap, the mosaic's MAE against the truth.
+    tiles (``--tile-size 175 --tile-overlap 25``; part ``tiles-2x2``: 2 x 2 tiles of 350 + 50 m; the same
+    ``--iters`` per tile) with 1 and 2 local workers, once through a ``dask scheduler`` +
+    ``dask worker`` started here, and once with ``--tile-seams independent`` (``--tile-modes``):
+    wall time, peak RSS, seam RMS in every overlap, the mosaic's MAE against the truth, and the
+    issue's test (every seam < 0.1 GSD, MAE within 10 % of the untiled build's).
 
 Fitted exponents are least-squares slopes of log(cost) against log(pixels). The 20 x 20 km
 estimate scales the measured per-tile costs (training per step, extraction per DEM cell, the
@@ -49,9 +51,10 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-PARTS = ("simulate", "images", "tiles")
-#: the tile site: 4 x 4 tiles of the large preset
-TILE_ARGS = ["--tile-size", "175", "--tile-overlap", "25"]
+PARTS = ("simulate", "images", "tiles", "tiles-2x2")
+#: the tile sites: 4 x 4 and 2 x 2 tiles of the large preset (part -> --tile-size, --tile-overlap args)
+TILE_GRIDS = {"tiles": ["--tile-size", "175", "--tile-overlap", "25"],
+              "tiles-2x2": ["--tile-size", "350", "--tile-overlap", "50"]}
 #: a 20 x 20 km site at 1 m posting, cut into tiles of this core side (m) and overlap (m)
 PAPER_SITE_M, PAPER_POSTING_M, PAPER_TILE_M, PAPER_OVERLAP_M = 20000.0, 1.0, 1000.0, 50.0
 
@@ -125,7 +128,8 @@ def _build_row(part: str, r: dict, out: Path, **extra) -> dict:
     return {"part": part, **extra, "rc": r["rc"], "wall_s": r["wall_s"], "rss_mb": r["rss_self_mb"],
             "rss_children_mb": r["rss_children_mb"], "timings": rep.get("timings"), "mae_m": truth.get("mae"),
             "mae_gsd": truth.get("mae_gsd"), "seams": rep.get("seams"), "seams_unaligned": rep.get("seams_unaligned"), "seam_rms_max_gsd": rep.get("seam_rms_max_gsd"),
-            "tiles": [{k: t.get(k) for k in ("name", "status", "seconds", "iters", "timings", "bounds")}
+            "tiles": [{k: t.get(k) for k in ("name", "status", "seconds", "iters", "timings", "bounds", "wave",
+                                             "seam_control_points")}
                       for t in (rep.get("tiles") or {}).get("items", [])],
             "grid_shape": (rep.get("grid") or {}).get("shape"), "posting_m": rep.get("posting_m"), "load": loadavg()}
 
@@ -173,27 +177,34 @@ def _start_scheduler(work: Path):
     return address, [worker, sched]
 
 
-def part_tiles(work: Path, px: int, iters: int, modes, emit) -> None:
+def part_tiles(work: Path, px: int, iters: int, modes, emit, part: str = "tiles") -> None:
+    """The tiled site: each of ``modes`` is ``untiled``, ``N-worker(s)`` or ``scheduler``, optionally
+    with ``:independent`` (``--tile-seams independent``; default the build's, anchored)."""
     site = _simulated(work / f"site_{px}", "large", px)
+    tile_args = TILE_GRIDS[part]
     for mode in modes:
-        out = work / f"tiles_{mode}"
+        run, _, seams = mode.partition(":")
+        out = work / f"{part}_{run}_{seams or 'anchored'}"
         shutil.rmtree(out, ignore_errors=True)
         argv = ["build", site, "--out", out, "--quality", "draft", "--iters", iters, "-q"]
         procs = []
-        if mode == "untiled":
+        if run == "untiled":
             pass
-        elif mode == "scheduler":
+        elif run == "scheduler":
             address, procs = _start_scheduler(work)
-            argv += [*TILE_ARGS, "--scheduler", address]
+            argv += [*tile_args, "--scheduler", address]
         else:
-            argv += [*TILE_ARGS, "--workers", mode.split("-")[0]]
+            argv += [*tile_args, "--workers", run.split("-")[0]]
+        if run != "untiled":
+            argv += ["--tile-seams", seams or "anchored"]
         try:
             r = run_cli(argv)
         finally:
             for p in procs:
                 p.terminate()
                 p.wait(timeout=60)
-        row = _build_row("tiles", r, out, mode=mode, px=px, iters=iters)
+        row = _build_row(part, r, out, mode=run, seams=None if run == "untiled" else (seams or "anchored"),
+                         px=px, iters=iters, tile_size_m=float(tile_args[1]), tile_overlap_m=float(tile_args[3]))
         emit(row)
         print(f"site {mode}: rc {r['rc']}, {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB (children "
               f"{r['rss_children_mb']:.0f}), MAE {row['mae_m']}, seam max {row['seam_rms_max_gsd']} GSD", flush=True)
@@ -245,6 +256,51 @@ def _section(title: str, header: str, align: str) -> list:
     return [f"## {title}", "", header, align]
 
 
+def _tile_criteria(r: dict, untiled: dict | None) -> str:
+    """The issue's test of a tiled run: every seam RMS < 0.1 GSD, mosaic MAE within 10 % of the untiled build's."""
+    if r["mode"] == "untiled" or r.get("seam_rms_max_gsd") is None or r.get("mae_m") is None:
+        return "-"
+    ok = r["seam_rms_max_gsd"] < 0.1 and untiled is not None and untiled.get("mae_m") and (
+        r["mae_m"] <= 1.1 * untiled["mae_m"])
+    ratio = f"{r['mae_m'] / untiled['mae_m']:.2f} x untiled" if untiled and untiled.get("mae_m") else "no untiled row"
+    return f"{'met' if ok else 'MISSED'} ({ratio})"
+
+
+def _tile_section(til: list) -> list:
+    size, overlap = til[0].get("tile_size_m", 175.0), til[0].get("tile_overlap_m", 25.0)
+    side = math.ceil(700.0 / size - 1e-9)
+    L = _section(f"a site of {side * side} tiles (`large` preset, 700 x 700 m, 4 pushbroom views of {til[0]['px']} px; "
+                 f"{side} x {side} tiles of {size:g} m + {overlap:g} m overlap; {til[0]['iters']} steps per tile)",
+                 "| run | seams | rc | wall s | peak RSS MiB (main / largest child) | mosaic MAE m | MAE GSD | "
+                 "worst seam RMS GSD | criteria | machine load |", "|---|---|---:|---:|---|---:|---:|---:|---|---|")
+    untiled = next((r for r in til if r["mode"] == "untiled"), None)
+    for r in til:
+        L.append(f"| {r['mode']} | {r.get('seams') or '-'} | {r['rc']} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} / "
+                 f"{r['rss_children_mb']:.0f} | {_fmt(r['mae_m'], '.3f')} | {_fmt(r['mae_gsd'])} | "
+                 f"{_fmt(r['seam_rms_max_gsd'])} | {_tile_criteria(r, untiled)} | {r['load'][0]} |")
+    L += ["", "`criteria`: the issue's test, every overlap's seam RMS < 0.1 GSD and the mosaic's MAE within 10 % of the "
+          "untiled build's. `anchored` seams: tiles in four waves, each anchored on its finished neighbours' heights in "
+          "the overlap (lunar_satnerf.tileseams); `independent`: every tile at once, aligned afterwards by a vertical "
+          "offset per tile only."]
+    one = next((r for r in til if r["mode"] == "1-worker" and r.get("seams") != "independent"), None)
+    two = next((r for r in til if r["mode"] == "2-workers" and r.get("seams") != "independent"), None)
+    if one and two:
+        L += ["", f"Speed-up of 2 local workers over 1: {one['wall_s'] / two['wall_s']:.2f} x (2 cores, shared)."]
+    first = next((r for r in til if r.get("seams_unaligned") and r["mode"] == "2-workers"), None) or next(
+        (r for r in til if r.get("seams_unaligned")), None)
+    if first:
+        raw = {tuple(s["tiles"]): s for s in first.get("seams_unaligned") or []}
+        L += ["", f"Seams of the {first['mode']} ({first.get('seams') or 'anchored'}) run: RMS of the two tiles' DEM "
+              "difference in each overlap after the tiles' joint vertical alignment (before it where recorded):", "",
+              "| tiles | cells | mean m | RMS m | RMS GSD | before: mean m | RMS GSD |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for s in first["seams"]:
+            b = raw.get(tuple(s["tiles"]))
+            L.append(f"| {s['tiles'][0]} / {s['tiles'][1]} | {s['n']} | {s['mean']:+.3f} | {s['rms']:.3f} | "
+                     f"{s['rms_gsd']:.2f} | {_fmt(b and b['mean'], '+.3f')} | {_fmt(b and b['rms_gsd'])} |")
+    L.append("")
+    return L
+
+
 def write_markdown(doc: dict, path: Path) -> None:
     rows = doc["rows"]
     L = ["# How cost grows: image size, tiles, workers", "",
@@ -274,30 +330,10 @@ def write_markdown(doc: dict, path: Path) -> None:
         L += ["", "Fitted exponents against pixels (default budget): "
               + ", ".join(f"{k} {_fmt(fit_exponent(px, [r['timings'].get(k, 0) for r in d]))}" for k in ("load", "train", "extract"))
               + f", peak RSS {_fmt(fit_exponent(px, [r['rss_mb'] for r in d]))}.", ""]
-    til = [r for r in rows if r["part"] == "tiles"]
-    if til:
-        L += _section("a site of 16 tiles (`large` preset, 700 x 700 m, 4 pushbroom views of "
-                      f"{til[0]['px']} px; 4 x 4 tiles of 175 m + 25 m overlap; {til[0]['iters']} steps per tile)",
-                      "| run | rc | wall s | peak RSS MiB (main / largest child) | mosaic MAE m | MAE GSD | worst seam RMS GSD | "
-                      "machine load |", "|---|---:|---:|---|---:|---:|---:|---|")
-        for r in til:
-            L.append(f"| {r['mode']} | {r['rc']} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} / {r['rss_children_mb']:.0f} | "
-                     f"{_fmt(r['mae_m'], '.3f')} | {_fmt(r['mae_gsd'])} | {_fmt(r['seam_rms_max_gsd'])} | {r['load'][0]} |")
-        one = next((r for r in til if r["mode"] == "1-worker"), None)
-        two = next((r for r in til if r["mode"] == "2-workers"), None)
-        if one and two:
-            L += ["", f"Speed-up of 2 local workers over 1: {one['wall_s'] / two['wall_s']:.2f} x (2 cores, shared)."]
-        first = next((r for r in til if r.get("seams")), None)
-        if first:
-            raw = {tuple(s["tiles"]): s for s in first.get("seams_unaligned") or []}
-            L += ["", f"Seams of the {first['mode']} run: RMS of the two tiles' DEM difference in each overlap after the "
-                  "tiles' joint vertical alignment (before it where recorded):", "",
-                  "| tiles | cells | mean m | RMS m | RMS GSD | before: mean m | RMS GSD |", "|---|---:|---:|---:|---:|---:|---:|"]
-            for s in first["seams"]:
-                b = raw.get(tuple(s["tiles"]))
-                L.append(f"| {s['tiles'][0]} / {s['tiles'][1]} | {s['n']} | {s['mean']:+.3f} | {s['rms']:.3f} | "
-                         f"{s['rms_gsd']:.2f} | {_fmt(b and b['mean'], '+.3f')} | {_fmt(b and b['rms_gsd'])} |")
-        L.append("")
+    for part in TILE_GRIDS:
+        til = [r for r in rows if r["part"] == part]
+        if til:
+            L += _tile_section(til)
     est = paper_estimate(rows)
     if est:
         L += ["## paper estimate: a 20 x 20 km site at 1 m posting", "",
@@ -325,7 +361,9 @@ def main() -> int:
     p.add_argument("--work", default=None, help="scratch folder (default a temporary one)")
     p.add_argument("--iters", type=int, default=100, help="training steps per build / per tile")
     p.add_argument("--factors", default="2,4,8,16", help="image enlargement factors of the 256 px views")
-    p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler")
+    p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler,2-workers:independent",
+                   help="tiled runs: untiled, N-worker(s) or scheduler, each optionally :independent "
+                        "(--tile-seams independent; default anchored)")
     p.add_argument("--anchors", default=None, help="--anchors of the image-size builds (default: the model's)")
     p.add_argument("--stored-factor", type=int, default=8, help="the enlargement also built with every ray stored")
     p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
@@ -365,8 +403,8 @@ def main() -> int:
         elif part == "images":
             part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters, emit,
                         stored_factor=a.stored_factor, anchors=a.anchors)
-        elif part == "tiles":
-            part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","), emit)
+        elif part in TILE_GRIDS:
+            part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","), emit, part)
         else:
             raise SystemExit(f"unknown part {part!r}; use {', '.join(PARTS)}")
     if a.merge:

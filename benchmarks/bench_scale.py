@@ -203,7 +203,7 @@ def part_tiles(work: Path, px: int, iters: int, modes, emit, part: str = "tiles"
             for p in procs:
                 p.terminate()
                 p.wait(timeout=60)
-        row = _build_row(part, r, out, mode=run, seams=None if run == "untiled" else (seams or "anchored"),
+        row = _build_row(part, r, out, mode=run, seam_mode=None if run == "untiled" else (seams or "anchored"),
                          px=px, iters=iters, tile_size_m=float(tile_args[1]), tile_overlap_m=float(tile_args[3]))
         emit(row)
         print(f"site {mode}: rc {r['rc']}, {r['wall_s']:.1f} s, {r['rss_self_mb']:.0f} MiB (children "
@@ -275,22 +275,23 @@ def _tile_section(til: list) -> list:
                  "worst seam RMS GSD | criteria | machine load |", "|---|---|---:|---:|---|---:|---:|---:|---|---|")
     untiled = next((r for r in til if r["mode"] == "untiled"), None)
     for r in til:
-        L.append(f"| {r['mode']} | {r.get('seams') or '-'} | {r['rc']} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} / "
+        L.append(f"| {r['mode']} | {r.get('seam_mode') or '-'} | {r['rc']} | {r['wall_s']:.1f} | {r['rss_mb']:.0f} / "
                  f"{r['rss_children_mb']:.0f} | {_fmt(r['mae_m'], '.3f')} | {_fmt(r['mae_gsd'])} | "
                  f"{_fmt(r['seam_rms_max_gsd'])} | {_tile_criteria(r, untiled)} | {r['load'][0]} |")
     L += ["", "`criteria`: the issue's test, every overlap's seam RMS < 0.1 GSD and the mosaic's MAE within 10 % of the "
           "untiled build's. `anchored` seams: tiles in four waves, each anchored on its finished neighbours' heights in "
           "the overlap (lunar_satnerf.tileseams); `independent`: every tile at once, aligned afterwards by a vertical "
           "offset per tile only."]
-    one = next((r for r in til if r["mode"] == "1-worker" and r.get("seams") != "independent"), None)
-    two = next((r for r in til if r["mode"] == "2-workers" and r.get("seams") != "independent"), None)
+    one = next((r for r in til if r["mode"] == "1-worker" and r.get("seam_mode") != "independent"), None)
+    two = next((r for r in til if r["mode"] == "2-workers" and r.get("seam_mode") != "independent"), None)
     if one and two:
         L += ["", f"Speed-up of 2 local workers over 1: {one['wall_s'] / two['wall_s']:.2f} x (2 cores, shared)."]
-    first = next((r for r in til if r.get("seams_unaligned") and r["mode"] == "2-workers"), None) or next(
+    first = next((r for r in til if r.get("seams_unaligned") and r["mode"] == "2-workers"
+                  and r.get("seam_mode") != "independent"), None) or next(
         (r for r in til if r.get("seams_unaligned")), None)
     if first:
         raw = {tuple(s["tiles"]): s for s in first.get("seams_unaligned") or []}
-        L += ["", f"Seams of the {first['mode']} ({first.get('seams') or 'anchored'}) run: RMS of the two tiles' DEM "
+        L += ["", f"Seams of the {first['mode']} ({first.get('seam_mode') or 'anchored'}) run: RMS of the two tiles' DEM "
               "difference in each overlap after the tiles' joint vertical alignment (before it where recorded):", "",
               "| tiles | cells | mean m | RMS m | RMS GSD | before: mean m | RMS GSD |", "|---|---:|---:|---:|---:|---:|---:|"]
         for s in first["seams"]:

@@ -148,9 +148,6 @@ class TrainConfig:
     grad_clip: float = _f(0.0, "clip the gradient norm to this value (0: off)", ge=0)
     distortion_weight: float = _f(0.0, "weight of the mip-NeRF 360 distortion loss, which gathers each ray's "
                                         "rendering weights into one compact interval (0: off)", ge=0)
-    distortion_normalized: bool = _f(False, "compute the distortion loss on each ray's weights divided by their "
-                                            "sum, so that it does not reward a translucent field (the raw loss "
-                                            "grows as the square of the opacity)")
     checkpoint_every: int = _f(500, "steps between checkpoints (when a checkpoint path is given)", ge=1)
     max_rays_per_image: int = _f(0, "use at most this many random pixels of each image (0: all)", ge=0)
 

@@ -182,7 +182,7 @@ def quantile_depth(weights: torch.Tensor, edges: torch.Tensor, level: float = 0.
     return torch.where(crossed.any(-1), out, edges[..., -1])
 
 
-def distortion_loss(weights: torch.Tensor, edges: torch.Tensor, normalized: bool = False) -> torch.Tensor:
+def distortion_loss(weights: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
     """mip-NeRF 360's distortion loss (Barron et al. 2022, eq. 15), mean over rays.
 
     With interval midpoints ``m_i`` and lengths ``l_i`` in the ray's own ``[0, 1]`` parameter
@@ -195,15 +195,7 @@ def distortion_loss(weights: torch.Tensor, edges: torch.Tensor, normalized: bool
     evaluated in O(S) as ``2 sum_i w_i (m_i W_i - M_i) + ...`` with the exclusive prefix sums
     ``W_i = sum_{j<i} w_j`` and ``M_i = sum_{j<i} w_j m_j``. It is small when each ray's weight
     sits in one short interval (a surface) and large for weight spread along the ray (fog).
-
-    It grows as the square of the ray's opacity ``sum_i w_i``, so it also pulls a field toward
-    transparency; with ``normalized`` the weights are first divided by their sum (``w_i / max(sum w,
-    1e-6)``), which keeps the pull toward one compact interval and drops the one toward
-    transparency (measured on ``polar``, S-NeRF, 120 s: opacity 0.67 of the lit rays with the raw
-    loss, 0.99 without any).
     """
-    if normalized:
-        weights = weights / weights.sum(-1, keepdim=True).clamp_min(1e-6)
     span = (edges[..., -1:] - edges[..., :1]).clamp_min(1e-12)
     s = (edges - edges[..., :1]) / span
     mid = 0.5 * (s[..., 1:] + s[..., :-1])

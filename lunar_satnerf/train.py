@@ -730,8 +730,7 @@ def _step(run: _Run) -> None:
                       scene=run.trained.scene, render=run.render, generator=gen)
     aux = net.auxiliary_losses(ctx)
     if cfg.train.distortion_weight > 0:
-        aux["distortion"] = cfg.train.distortion_weight * distortion_loss(result.weights, result.edges,
-                                                                          normalized=cfg.train.distortion_normalized)
+        aux["distortion"] = cfg.train.distortion_weight * distortion_loss(result.weights, result.edges)
     if corr is not None:
         aux["pose_prior"] = corr.prior_loss(float(terms.get("mse", loss.detach())), run.rays_per_image).to(loss.dtype)
         if gate is not None:

@@ -206,21 +206,3 @@ def test_distortion_loss_matches_the_quadratic_form():
     flat = torch.full((1, 7), 1 / 7, dtype=torch.float64)
     e = torch.linspace(0, 1, 8, dtype=torch.float64)[None]
     assert float(distortion_loss(spike, e)) < float(distortion_loss(flat, e))
-
-
-def test_normalized_distortion_does_not_reward_transparency():
-    """The raw loss of a ray falls as the square of its opacity; the normalised one not at all
-    (and equals the raw loss of the weights rescaled to sum 1), and its gradient is finite for an
-    empty ray."""
-    from lunar_satnerf.render import distortion_loss
-
-    torch.manual_seed(4)
-    edges, _ = _edges(3, 9)
-    w = torch.rand(3, 9, dtype=torch.float64)
-    w = w / w.sum(-1, keepdim=True)
-    for c in (0.1, 0.5):
-        torch.testing.assert_close(distortion_loss(c * w, edges), c * c * distortion_loss(w, edges), **F64)
-        torch.testing.assert_close(distortion_loss(c * w, edges, normalized=True), distortion_loss(w, edges), **F64)
-    empty = torch.zeros(1, 9, dtype=torch.float64, requires_grad=True)
-    distortion_loss(empty, edges[:1], normalized=True).backward()
-    assert torch.isfinite(empty.grad).all()

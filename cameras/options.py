@@ -110,7 +110,7 @@ def option_field(default=dataclasses.MISSING, doc: str = "", choices=None, *,
         ``check(value) -> None | str``: ``None`` for an acceptable value, else what it must be.
     flag, metavar, group:
         Command line: the flag where it is not ``--name-with-dashes`` (``--no-correlation``
-        for a true-by-default switch), the placeholder and the help section.
+        for a true-by-default switch), the name of the value in `--help` (metavar) and the help section.
     """
     meta = {"doc": str(doc)}
     if choices is not None:

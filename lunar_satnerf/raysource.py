@@ -35,6 +35,8 @@ rays out" (:meth:`RaySource.batch`).
 
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 import torch
 
@@ -88,7 +90,7 @@ class _Gate(torch.autograd.Function):
         return (grad if w is None else grad * w.to(grad.dtype).reshape(-1, *([1] * (grad.dim() - 1)))), None
 
 
-class RaySource:
+class RaySource(abc.ABC):
     """Training entries and their batches (module docstring).
 
     Attributes
@@ -108,9 +110,9 @@ class RaySource:
     def __len__(self) -> int:
         return int(self.target.shape[0])
 
+    @abc.abstractmethod
     def batch(self, idx: torch.Tensor) -> tuple[RayBatch, torch.Tensor]:
         """The rays (float32, normalised frame) and targets of entries ``idx`` ``(B,)``."""
-        raise NotImplementedError
 
     def rays_per_image(self, n_images: int) -> torch.Tensor:
         """``(n_images,)`` entries per image."""

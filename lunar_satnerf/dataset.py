@@ -403,6 +403,10 @@ def parse_manifest(root, manifest: dict, check_files: bool = True, where: str | 
     precision = _precision(manifest.get("altimetry_precision"), where)
     control = manifest.get("control_heights")
     control = None if control is None else resolve(control, where, "control_heights")
+    if control is not None and check_files:  # a bad file is refused before any build starts
+        from .control import read_control_heights
+
+        read_control_heights(control)
     truth = _truth(manifest.get("truth", {}), where, resolve)
 
     return Dataset(

@@ -93,6 +93,22 @@ def test_the_manifest_key_resolves_and_survives_absolute_manifest(control_root, 
         load_dataset(tmp_path)
 
 
+def test_a_bad_control_file_stops_the_build_before_it_writes(control_root, tmp_path, capsys):
+    """`lunar-dem build` on a dataset whose control file is broken: one line naming the file and
+    the line, exit 2, no output folder."""
+    import shutil
+
+    from cli.main import main
+
+    root = tmp_path / "d"
+    shutil.copytree(control_root, root)
+    (root / "control" / "c.csv").write_text("lon_deg,lat_deg,height_m,sigma_m\n3.5,26.1,-1850,-1\n")
+    rc = main(["build", str(root), "--out", str(tmp_path / "out"), "--iters", "2", "-q"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "c.csv" in err and "sigma_m -1" in err, err
+    assert not (tmp_path / "out").exists()
+
+
 def test_surface_anchors_take_each_points_height_and_sigma(control_root):
     from lunar_satnerf.surface.preparation import control_height_anchors
 

@@ -38,7 +38,9 @@ def test_tile_grid_edges_overlap_and_one_tile():
 @pytest.mark.parametrize("kw, word", [({"size_m": 0.0}, "--tile-size"), ({"size_m": 2.0, "overlap_m": -1.0}, "--tile-overlap"),
                                       ({"size_m": 2.0, "overlap_m": 2.0}, "smaller"),
                                       ({"size_m": 2.0, "workers": 0}, "--workers"),
-                                      ({"size_m": 2.0, "scheduler": "localhost:8786"}, "tcp://")])
+                                      ({"size_m": 2.0, "scheduler": "localhost:8786"}, "tcp://"),
+                                      ({"size_m": 2.0, "seams": "waves"}, "anchored, independent"),
+                                      ({"size_m": 2.0, "seam_sigma_gsd": 0.0}, "positive")])
 def test_tile_options_refuse_bad_values(kw, word):
     with pytest.raises(ConfigError, match=word):
         TileOptions(**kw).check()
@@ -158,7 +160,7 @@ def test_solve_offsets_removes_datum_differences():
 
 @pytest.mark.parametrize("extra, word", [(["--workers", "2"], "--tile-size"), (["--scheduler", "tcp://x:1"], "--tile-size"),
                                          (["--tile-size", "-3"], "--tile-size"), (["--memory-gb", "0"], "--memory-gb"),
-                                         (["--tile-size", "0.5"], "cells")])
+                                         (["--tile-size", "0.5"], "cells"), (["--tile-seams", "independent"], "--tile-size")])
 def test_cli_refuses_bad_tile_and_memory_options(shifted_ds, tmp_path, capsys, extra, word):
     from cli.main import main
 

@@ -116,7 +116,7 @@ def test_shadow_free_render_is_at_least_as_bright(tiny):
 def test_density_models_take_anchors_as_an_option(tiny):
     for model in DENSITY_MODELS:
         cfg = make_config(model, "draft", **tiny)
-        assert cfg.options.anchors == ("lola", "tiepoints")
+        assert cfg.options.anchors == ("lola", "tiepoints", "control")
         with pytest.raises(ConfigError, match="'anchors' must be one of"):
             build_model(cfg.with_changes(anchors=("radar",)), _scene())
         net = build_model(cfg, _scene(), anchors=())  # no dataset: no anchor rays either way

@@ -286,6 +286,13 @@ def _tile_section(til: list) -> list:
     two = next((r for r in til if r["mode"] == "2-workers" and r.get("seam_mode") != "independent"), None)
     if one and two:
         L += ["", f"Speed-up of 2 local workers over 1: {one['wall_s'] / two['wall_s']:.2f} x (2 cores, shared)."]
+        waves = {}
+        for t in two.get("tiles") or []:
+            if t.get("wave") is not None:
+                waves[t["wave"]] = waves.get(t["wave"], 0) + 1
+        if waves and max(waves.values()) < 2:
+            L[-1] += (f" The anchored waves hold {', '.join(str(waves[k]) for k in sorted(waves))} tile(s): with one "
+                      "tile per wave the second worker has nothing to run, so no speed-up is possible on this grid.")
     first = next((r for r in til if r.get("seams_unaligned") and r["mode"] == "2-workers"
                   and r.get("seam_mode") != "independent"), None) or next(
         (r for r in til if r.get("seams_unaligned")), None)

@@ -180,6 +180,9 @@ def run_one(path: Path, preset: str, model: str, budget: float, snapshots: list[
                   f"NMAD {rows[-1]['nmad']:.2f} m", flush=True)
 
     field = train_field(path, model, max_seconds=budget, seed=seed, progress=False, callback=snapshot, **over)
+    if field.interrupted:  # a run stopped by a signal did not train for its budget: no row claims it did
+        raise SystemExit(f"{preset} {model} {budget:.0f} s: training was interrupted after {field.step} steps; "
+                         "no row written for it")
     end = row(field, budget, "final")
     end.update(held_out(field))
     rows.append(end)

@@ -97,6 +97,12 @@ class AnchorRays:
         return cls(z3, z3, z1, z1, z1, z1, zi, zi, (), dict(info or {}))
 
 
+def _inside(enu: np.ndarray, bounds) -> np.ndarray:
+    """Which local points ``(N, 3)`` lie inside the lateral ``bounds`` ``(e0, e1, n0, n1)``."""
+    e0, e1, n0, n1 = bounds
+    return (enu[:, 0] >= e0) & (enu[:, 0] <= e1) & (enu[:, 1] >= n0) & (enu[:, 1] <= n1)
+
+
 def _lola_points(dataset, norm, bounds) -> tuple[np.ndarray, np.ndarray, dict]:
     from cameras import lonlat_to_xyz
 
@@ -107,9 +113,7 @@ def _lola_points(dataset, norm, bounds) -> tuple[np.ndarray, np.ndarray, dict]:
     info = {"given": int(lon.size)}
     if lon.size == 0:
         return np.zeros((0, 3)), np.zeros(0), info
-    enu = norm.frame.lonlat_to_local(lon, lat, h)
-    e0, e1, n0, n1 = bounds
-    inside = (enu[:, 0] >= e0) & (enu[:, 0] <= e1) & (enu[:, 1] >= n0) & (enu[:, 1] <= n1)
+    inside = _inside(norm.frame.lonlat_to_local(lon, lat, h), bounds)
     info["outside_scene"] = int((~inside).sum())
     sigma = math.hypot(range_sigma, LOLA_SLOPE * footprint)
     xyz = lonlat_to_xyz(lon[inside], lat[inside], h[inside], dataset.body)
@@ -124,9 +128,7 @@ def _control_points(dataset, norm, bounds) -> tuple[np.ndarray, np.ndarray, dict
     c = dataset_control_heights(dataset)
     if c is None or not len(c):
         return np.zeros((0, 3)), np.zeros(0), {"given": 0, "reason": "the dataset lists no control heights"}
-    enu = norm.frame.lonlat_to_local(c.lon, c.lat, c.height_m)
-    e0, e1, n0, n1 = bounds
-    inside = (enu[:, 0] >= e0) & (enu[:, 0] <= e1) & (enu[:, 1] >= n0) & (enu[:, 1] <= n1)
+    inside = _inside(norm.frame.lonlat_to_local(c.lon, c.lat, c.height_m), bounds)
     info = {"given": len(c), "outside_scene": int((~inside).sum())}
     return lonlat_to_xyz(c.lon[inside], c.lat[inside], c.height_m[inside], dataset.body), c.sigma_m[inside], info
 

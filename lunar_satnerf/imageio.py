@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cameras.files import atomic_path, source_date_epoch, utc_time
+from cameras.files import AtomicFile, source_date_epoch, utc_time
 
 from .errors import DatasetError
 
-__all__ = ["read_image", "write_image", "image_size", "image_info", "tiff_datetime"]
+__all__ = ["read_image", "write_image", "ImageWriter", "image_size", "image_info", "tiff_datetime"]
 
 _FORMATS = {np.dtype(np.uint16): "uint16", np.dtype(np.float32): "float", np.dtype(np.uint8): "uint8"}
 
@@ -53,6 +53,89 @@ def tiff_datetime(when=None) -> str | None:
     return t.strftime("%Y:%m:%d %H:%M:%S")
 
 
+class ImageWriter:
+    """A single-band image written block by block of whole rows, top to bottom, so an image
+    larger than memory can be produced (``simulate``'s large views); a context manager::
+
+        with ImageWriter(path, width, height, np.uint16, datetime=t) as w:
+            for block in blocks:          # (rows, width) arrays, in order
+                w.write_rows(block)
+
+    The file is written under a temporary name beside ``path`` and renamed when the block ends
+    with every row written; an error, or a block that ends early, leaves nothing behind.
+    ``description`` and ``datetime`` as for :func:`write_image` (which is this writer with one
+    block). TIFFs are zip-compressed strips.
+
+    Raises :class:`DatasetError` for an unsupported dtype or size, rows of the wrong width, more
+    rows than ``height``, or a write that fails.
+    """
+
+    def __init__(self, path, width: int, height: int, dtype, description: str | None = None, datetime=None):
+        self.path = Path(path)
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in _FORMATS:
+            raise DatasetError(f"images may be uint8, uint16 or float32, got {self.dtype}")
+        if int(width) < 1 or int(height) < 1:
+            raise DatasetError(f"an image needs at least one row and column, got {width} x {height}")
+        self.width, self.height = int(width), int(height)
+        self._spec_args = (description, tiff_datetime(datetime))
+        self._file = self._out = None
+        self.rows_written = 0
+
+    def __enter__(self) -> "ImageWriter":
+        oiio = _oiio()
+        description, stamp = self._spec_args
+        spec = oiio.ImageSpec(self.width, self.height, 1, _FORMATS[self.dtype])
+        if description:
+            spec.attribute("ImageDescription", description)
+        if stamp is not None:
+            spec.attribute("DateTime", stamp)
+        if self.path.suffix.lower() in (".tif", ".tiff"):
+            spec.attribute("compression", "zip")
+        self._file = AtomicFile(self.path, None, error_type=DatasetError)
+        out = oiio.ImageOutput.create(str(self._file.tmp))
+        if out is None:
+            self._file.discard()
+            raise DatasetError(f"OpenImageIO cannot write {self.path.suffix!r} files: {oiio.geterror()}")
+        if not out.open(str(self._file.tmp), spec):
+            err = out.geterror()
+            self._file.discard()
+            raise DatasetError(f"could not write image {self.path}: {err}")
+        self._out = out
+        return self
+
+    def write_rows(self, block) -> None:
+        """Append ``block`` ``(rows, width)`` below the rows written so far."""
+        arr = np.asarray(block)
+        if arr.ndim != 2 or arr.shape[1] != self.width:
+            raise DatasetError(f"rows for a {self.width}-pixel-wide image must be (rows, {self.width}), "
+                               f"got shape {arr.shape}")
+        if arr.dtype != self.dtype:
+            raise DatasetError(f"rows of {self.path.name} must be {self.dtype}, got {arr.dtype}")
+        y0, y1 = self.rows_written, self.rows_written + arr.shape[0]
+        if y1 > self.height:
+            raise DatasetError(f"{self.path.name} has {self.height} rows; a block would end at row {y1}")
+        # (rows, width, 1): OpenImageIO scrambles a 2-D array (module docstring)
+        if not self._out.write_scanlines(y0, y1, 0, np.ascontiguousarray(arr[:, :, None])):
+            raise DatasetError(f"could not write rows {y0}-{y1} of image {self.path}: {self._out.geterror()}")
+        self.rows_written = y1
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        ok = self._out.close()
+        err = self._out.geterror() if not ok else ""
+        if exc_type is not None:
+            self._file.discard()
+            return
+        if self.rows_written != self.height:
+            self._file.discard()
+            raise DatasetError(f"image {self.path} ended after {self.rows_written} of its {self.height} rows; "
+                               "nothing was written")
+        if not ok:
+            self._file.discard()
+            raise DatasetError(f"could not write image {self.path}: {err}")
+        self._file.commit()
+
+
 def write_image(path, array, description: str | None = None, datetime=None) -> Path:
     """Write a ``(H, W)`` uint8 / uint16 / float32 array as a single-band image (TIFF by suffix).
 
@@ -63,34 +146,14 @@ def write_image(path, array, description: str | None = None, datetime=None) -> P
 
     Raises :class:`DatasetError` for an unsupported dtype or shape, or an unreadable time.
     """
-    oiio = _oiio()
-    path = Path(path)
     arr = np.asarray(array)
     if arr.ndim != 2:
         raise DatasetError(f"write_image wants a (H, W) array, got shape {arr.shape}")
     if arr.dtype not in _FORMATS:
         raise DatasetError(f"write_image supports uint8, uint16 and float32, got {arr.dtype}")
-    h, w = arr.shape
-    spec = oiio.ImageSpec(w, h, 1, _FORMATS[arr.dtype])
-    if description:
-        spec.attribute("ImageDescription", description)
-    stamp = tiff_datetime(datetime)
-    if stamp is not None:
-        spec.attribute("DateTime", stamp)
-    if path.suffix.lower() in (".tif", ".tiff"):
-        spec.attribute("compression", "zip")
-    with atomic_path(path, error_type=DatasetError) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None:
-            raise DatasetError(f"OpenImageIO cannot write {path.suffix!r} files: {oiio.geterror()}")
-        try:
-            ok = out.open(str(tmp), spec) and out.write_image(np.ascontiguousarray(arr[:, :, None]))
-            err = out.geterror()
-        finally:
-            out.close()
-        if not ok:
-            raise DatasetError(f"could not write image {path}: {err}")
-    return path
+    with ImageWriter(path, arr.shape[1], arr.shape[0], arr.dtype, description, datetime) as w:
+        w.write_rows(arr)
+    return Path(path)
 
 
 def _open(path):

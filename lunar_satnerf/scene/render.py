@@ -30,7 +30,7 @@ from . import scattering as _scattering
 from . import shadows as _shadows
 from .raytrace import intersect
 
-__all__ = ["SceneModel", "RenderResult", "render_view"]
+__all__ = ["SceneModel", "RenderResult", "ViewRenderer", "render_view"]
 
 
 @dataclass
@@ -67,44 +67,74 @@ class RenderResult:
     visible_fraction: np.ndarray
 
 
-def render_view(scene: SceneModel, camera, sun_body) -> RenderResult:
-    """Render ``camera``'s image of the scene under the Sun direction ``sun_body`` (body-fixed)."""
-    w, h = camera.width, camera.height
-    pix = camera.pixel_grid().reshape(-1, 2)
-    o_b, d_b = camera.rays(pix)
-    o = scene.frame.to_local(o_b)
-    d = scene.frame.dirs_to_local(d_b)
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    t, hit = intersect(scene.hf, o, d)
-    p = o[hit] + t[hit, None] * d[hit]
-    normals = scene.hf.normals(p)
-    s = scene.frame.dirs_to_local(np.asarray(sun_body, dtype=np.float64))
-    s = s / np.linalg.norm(s)
-    mu0, mu, alpha = photometric_angles(normals, s[None, :], -d[hit])
-    r = reflectance(scene.model, mu0, mu, alpha, **scene.params)
-    vis = np.ones(p.shape[0])
-    if scene.caster is not None:
-        t0 = time.perf_counter()
-        vis = scene.caster.visibility(p, s, scene.solar_disc_deg, normals=normals)
-        scene.add_time("cast_shadows", time.perf_counter() - t0)
-    radiance = r * vis
-    if scene.form_factors is not None:
-        t0 = time.perf_counter()
-        ff = scene.form_factors
-        vis_fn = None
+class ViewRenderer:
+    """One view's renderer: the Sun in the scene frame and, for ``secondary_illumination``, the
+    view's scattered-irradiance grid, computed once; then any set of pixels, rows or the whole
+    image (:meth:`pixels`, :meth:`rows`), with the same value for a pixel whichever way it is
+    asked for (the pixels are independent)."""
+
+    def __init__(self, scene: SceneModel, camera, sun_body):
+        self.scene, self.camera = scene, camera
+        s = scene.frame.dirs_to_local(np.asarray(sun_body, dtype=np.float64))
+        self.sun = s / np.linalg.norm(s)
+        self._e_grid = None
+        if scene.form_factors is not None:
+            t0 = time.perf_counter()
+            vis_fn = None
+            if scene.caster is not None:
+                def vis_fn(pts, nrm):
+                    return scene.caster.visibility(pts, self.sun, scene.solar_disc_deg, normals=nrm)
+            self._e_grid = scene.form_factors.irradiance(self.sun, scene.model, scene.params, vis_fn,
+                                                         bounces=scene.bounces)
+            scene.add_time("secondary_illumination", time.perf_counter() - t0)
+
+    def pixels(self, pix: np.ndarray) -> RenderResult:
+        """I/F, shadow mask, hit mask and visible solar fraction at image points ``pix`` ``(N, 2)``
+        (column, row; pixel centres at half-integers), as flat ``(N,)`` arrays."""
+        scene, s = self.scene, self.sun
+        n = pix.shape[0]
+        o_b, d_b = self.camera.rays(pix)
+        o = scene.frame.to_local(o_b)
+        d = scene.frame.dirs_to_local(d_b)
+        d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        t, hit = intersect(scene.hf, o, d)
+        p = o[hit] + t[hit, None] * d[hit]
+        normals = scene.hf.normals(p)
+        mu0, mu, alpha = photometric_angles(normals, s[None, :], -d[hit])
+        r = reflectance(scene.model, mu0, mu, alpha, **scene.params)
+        vis = np.ones(p.shape[0])
         if scene.caster is not None:
-            def vis_fn(pts, nrm):
-                return scene.caster.visibility(pts, s, scene.solar_disc_deg, normals=nrm)
-        e_grid = ff.irradiance(s, scene.model, scene.params, vis_fn, bounces=scene.bounces)
-        radiance = radiance + scene.normal_albedo * ff.sample(e_grid, p[:, 0], p[:, 1])
-        scene.add_time("secondary_illumination", time.perf_counter() - t0)
-    img = np.zeros(w * h)
-    img[hit] = scene.albedo(p[:, 0], p[:, 1]) * radiance
-    mask = np.zeros(w * h, dtype=np.uint8)
-    mask[hit] = _shadows.in_shadow(vis, mu0).astype(np.uint8)
-    vfull = np.zeros(w * h)
-    vfull[hit] = vis
-    return RenderResult(img.reshape(h, w), mask.reshape(h, w), hit.reshape(h, w), vfull.reshape(h, w))
+            t0 = time.perf_counter()
+            vis = scene.caster.visibility(p, s, scene.solar_disc_deg, normals=normals)
+            scene.add_time("cast_shadows", time.perf_counter() - t0)
+        radiance = r * vis
+        if self._e_grid is not None:
+            t0 = time.perf_counter()
+            radiance = radiance + scene.normal_albedo * scene.form_factors.sample(self._e_grid, p[:, 0], p[:, 1])
+            scene.add_time("secondary_illumination", time.perf_counter() - t0)
+        img = np.zeros(n)
+        img[hit] = scene.albedo(p[:, 0], p[:, 1]) * radiance
+        mask = np.zeros(n, dtype=np.uint8)
+        mask[hit] = _shadows.in_shadow(vis, mu0).astype(np.uint8)
+        vfull = np.zeros(n)
+        vfull[hit] = vis
+        return RenderResult(img, mask, hit, vfull)
+
+    def rows(self, r0: int, r1: int, step: int = 1) -> RenderResult:
+        """The image rows ``r0, r0 + step, ... < r1``, every ``step``-th column, as ``(rows, cols)``
+        arrays (``step`` > 1: a decimated image, for statistics of a view too large to hold)."""
+        cols = np.arange(0.5, self.camera.width, step)
+        rows = np.arange(r0 + 0.5, r1, step)
+        cc, rr = np.meshgrid(cols, rows)
+        flat = self.pixels(np.stack([cc.ravel(), rr.ravel()], axis=-1))
+        shape = rr.shape
+        return RenderResult(flat.i_over_f.reshape(shape), flat.shadow_mask.reshape(shape), flat.hit.reshape(shape),
+                            flat.visible_fraction.reshape(shape))
+
+
+def render_view(scene: SceneModel, camera, sun_body) -> RenderResult:
+    """Render ``camera``'s whole image of the scene under the Sun direction ``sun_body`` (body-fixed)."""
+    return ViewRenderer(scene, camera, sun_body).rows(0, camera.height)
 
 
 def build_effects(scene: SceneModel, spec, bounds=None) -> None:

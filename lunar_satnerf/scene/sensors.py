@@ -26,10 +26,11 @@ Sensors:
 * ``pinhole``: :meth:`cameras.PinholeCamera.look_at` from ``distance_m`` away (in the site's
   local East-North-Up frame, as a Blender scene places it), the field of view covering
   ``coverage`` times the scene width at nadir, or the focal length ``focal_px``;
-* ``pushbroom``: :meth:`cameras.PushbroomCamera.from_orbit` at ``distance_m`` altitude, nadir
-  ground sample distance ``coverage * width / size``, the boresight rolled across track so the
-  spacecraft sits at azimuth ``phi_k``: ``heading = phi_k + 90 deg`` and
-  ``roll = asin(R_t sin(e_k) / (R + altitude))`` (positive roll looks right of the track);
+* ``pushbroom``: :meth:`cameras.PushbroomCamera.from_orbit` at ``distance_m`` altitude,
+  ``size_px`` samples by ``lines_px`` lines (``size_px`` where not given), nadir ground sample
+  distance ``coverage * width / max(size_px, lines_px)`` (``width`` the scene's longer side),
+  the boresight rolled across track so the spacecraft sits at azimuth ``phi_k``:
+  ``heading = phi_k + 90 deg`` and ``roll = asin(R_t sin(e_k) / (R + altitude))`` (positive roll looks right of the track);
 * ``rpc``: the pushbroom as above renders the image; the delivered camera is
   :func:`cameras.fit_rpc` of it over the scene box and altitude range.
 
@@ -187,9 +188,10 @@ def build_camera(spec, frame, view: View, target_h: float, jitter=()):
     lon, lat, h = frame.local_to_lonlat(aim_local)
     r_t = frame.body.radius + float(h)
     roll = math.degrees(math.asin(min(r_t * math.sin(e_rad) / (frame.body.radius + vs.distance_m), 1.0)))
-    gsd = vs.coverage * width / size
+    lines = vs.lines_px or size
+    gsd = vs.coverage * width / max(size, lines)
     cam = PushbroomCamera.from_orbit(float(lon), float(lat), float(h), altitude_m=vs.distance_m, width=size,
-                                     height=size, gsd_m=gsd, heading_deg=(view.azimuth_deg + 90.0) % 360.0,
+                                     height=lines, gsd_m=gsd, heading_deg=(view.azimuth_deg + 90.0) % 360.0,
                                      roll_deg=roll, jitter=list(jitter), body=frame.body,
                                      start_time=3600.0 * view.index)
     view.gsd_m = gsd

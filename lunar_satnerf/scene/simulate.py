@@ -17,8 +17,9 @@
 
 Steps, in order: views' geometry (seeded), a footprint-derived terrain margin, the terrain
 (:mod:`.terrain`), its normalisation on the truth DEM grid (exact relief and mean height), the
-albedo, the cameras, the declared effects' precomputations, each view's rendering and detector,
-then the truth products. Every random draw comes from its own stream
+albedo, the cameras, the declared effects' precomputations, each view's rendering and detector
+(block by block of rows, written as they are made: :mod:`.blocks`; a view of any size is held
+one block at a time), then the truth products. Every random draw comes from its own stream
 ``default_rng([seed, stream, view])``, so the same seed gives the same pixels, cameras and shots,
 and changing the number of views does not change the terrain.
 
@@ -46,15 +47,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SceneSpecError
-from . import noise as _noise
-from . import psf as _psf
 from . import sensors as _sensors
 from . import shadows as _shadows
 from .presets import PRESETS, preset
 from .spec import EFFECTS, SceneSpec, spec_to_dict, with_overrides
 from .specfile import load_spec, spec_from_dict
 
-__all__ = ["simulate", "resolve_spec", "build_scene", "BuiltScene", "dem_heights", "normalise_terrain"]
+__all__ = ["simulate", "resolve_spec", "build_scene", "make_cameras", "BuiltScene", "dem_heights", "normalise_terrain"]
 
 log = logging.getLogger("lunar_satnerf.scene")
 
@@ -264,7 +263,7 @@ def _simulate_into(spec: SceneSpec, root: Path) -> None:
         (root / sub).mkdir()
     built = build_scene(spec)
     build_effects(built.scene, spec, built.bounds)
-    _make_cameras(built)
+    make_cameras(built)
     entries, previews = [], []
     for v in built.views:
         entry, preview = _render_view(built, v, root)
@@ -289,7 +288,7 @@ def _timed(scene, effect: str, fn, *args):
     return out
 
 
-def _make_cameras(built: BuiltScene) -> None:
+def make_cameras(built: BuiltScene) -> None:
     """Each view's Sun, its rendering camera (``v.camera``) and delivered camera (``v.delivered``)."""
     spec, frame, hf, scene = built.spec, built.frame, built.hf, built.scene
     seed = spec.seed
@@ -315,45 +314,36 @@ def _make_cameras(built: BuiltScene) -> None:
 
 
 def _render_view(built: BuiltScene, v, root: Path) -> tuple[dict, np.ndarray]:
-    """Render view ``v``, write its image, cameras and shadow mask; its manifest entry and an I/F
-    preview for the quicklook."""
+    """Render view ``v`` block by block (:mod:`.blocks`), write its image, cameras and shadow
+    mask; its manifest entry and an I/F preview for the quicklook."""
     from cameras import save_camera
 
-    from ..imageio import write_image
-    from .render import render_view
+    from .blocks import write_view
 
-    spec, scene = built.spec, built.scene
-    res = render_view(scene, v.camera, v.sun_body)
-    img = res.i_over_f
-    if spec.has("psf_blur"):
-        img = _timed(scene, "psf_blur", _psf.apply_psf, img, spec.psf.sigma_px)
+    spec = built.spec
     entry = {"name": v.name, "image": f"images/{v.name}.tif", "sun_direction": v.sun_body,
              "sun_elevation_deg": v.sun_elevation_deg, "sun_azimuth_deg": v.sun_azimuth_deg,
              "time": v.time_iso, "split": v.split, "sensor": spec.views.sensor}
-    if spec.has("sensor_noise"):
-        def detect():
-            shadowed = (res.shadow_mask > 0) & res.hit
-            exposure = _noise.choose_exposure(spec.noise, v.exposure, img, shadowed)
-            return (*_noise.apply_sensor_noise(spec.noise, img, exposure, _rng(spec.seed, _NOISE, v.index)), exposure)
+    mask = f"truth/shadow_{v.name}.tif"
 
-        dn, scale, offset, exposure = _timed(scene, "sensor_noise", detect)
-        write_image(root / entry["image"], dn, datetime=v.time_iso)
-        entry.update(units="DN", radiometric_scale=scale, radiometric_offset=offset, exposure_s=exposure)
-        preview = dn.astype(np.float64) * scale + offset
-    else:
-        write_image(root / entry["image"], img.astype(np.float32), datetime=v.time_iso)
-        entry.update(units="I/F")
-        preview = img
+    def noise_rng(block):
+        key = (_NOISE, v.index) if block is None else (_NOISE, v.index, block)
+        return _rng(spec.seed, *key)
+
+    out = write_view(spec, built.scene, v, root / entry["image"], root / mask, noise_rng)
+    entry["units"] = out.units
+    if out.units == "DN":
+        entry.update(radiometric_scale=out.radiometric_scale, radiometric_offset=out.radiometric_offset,
+                     exposure_s=out.exposure_s)
     entry["camera"] = f"cameras/{v.name}_rpc.txt" if spec.views.sensor == "rpc" else f"cameras/{v.name}.json"
     save_camera(v.delivered, root / entry["camera"])
     if v.delivered is not v.camera:
         entry["true_camera"] = f"cameras/{v.name}_true.json"
         save_camera(v.camera, root / entry["true_camera"])
-    entry["shadow_mask"] = f"truth/shadow_{v.name}.tif"
-    write_image(root / entry["shadow_mask"], res.shadow_mask, datetime=v.time_iso)
-    log.info("rendered %s (%s, emission %.1f deg, sun %.1f deg)", v.name, spec.views.sensor,
-             v.emission_deg, v.sun_elevation_deg)
-    return entry, preview
+    entry["shadow_mask"] = mask
+    log.info("rendered %s (%s, %d x %d px in %d blocks, emission %.1f deg, sun %.1f deg)", v.name, spec.views.sensor,
+             v.camera.width, v.camera.height, out.blocks, v.emission_deg, v.sun_elevation_deg)
+    return entry, out.preview
 
 
 def _truth_tags(spec: SceneSpec) -> dict:

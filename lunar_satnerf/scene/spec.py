@@ -347,7 +347,11 @@ class ViewsSpec:
     """The set of views: sensor, rig, count, size, geometry ranges and illumination."""
 
     count: int = _f(5, "number of views (ignored when explicit is given)", bounds="[1, 500]")
-    size_px: int = _f(256, "image width = height in pixels (lines x samples for pushbroom)", bounds="[8, 8192]")
+    size_px: int = _f(256, "image width in pixels (samples per line for pushbroom), and its height unless "
+                           "lines_px is given", bounds="[8, 8192]")
+    lines_px: int | None = _f(None, "pushbroom / rpc: image height in lines, when it differs from size_px (an "
+                                    "LROC NAC frame is 5064 samples x up to 52224 lines); the view's long side "
+                                    "spans coverage x the scene's long side", bounds="[8, 65536]")
     sensor: str = _f("pushbroom", "pinhole (frame camera), pushbroom (orbital line scanner) or rpc (RPC fitted "
                                   "to it)", choices=SENSORS)
     rig: str = _f("stratified", "layout of the views: stratified (emission spread over emission_deg, azimuths "
@@ -375,6 +379,10 @@ class ViewsSpec:
     rpc_degree: int = _f(3, "degree of the fitted RPCs (sensor rpc)", choices=(1, 2, 3))
 
     def _relations(self, where):
+        if self.lines_px is not None:
+            _require(self.sensor in ("pushbroom", "rpc"), _sub(where, "lines_px"),
+                     f"is for pushbroom and rpc views (a line scanner's lines); views.sensor is {self.sensor!r}: "
+                     "remove lines_px, pinhole images are size_px square")
         n = self.n_views
         if self.test_views is not None:
             _require(self.test_views < n, _sub(where, "test_views"),
@@ -557,11 +565,11 @@ class SceneSpec:
     @property
     def nominal_gsd_m(self) -> float:
         """Nadir ground sample distance of the views: ``distance / focal_px`` for pinhole views
-        with a given focal length, else ``coverage * max(extent) / size_px``."""
+        with a given focal length, else ``coverage * max(extent) / max(size_px, lines_px)``."""
         vs = self.views
         if vs.sensor == "pinhole" and vs.focal_px is not None:
             return vs.distance_m / vs.focal_px
-        return vs.coverage * max(self.extent_m) / vs.size_px
+        return vs.coverage * max(self.extent_m) / max(vs.size_px, vs.lines_px or 0)
 
     @property
     def resolution(self) -> float:

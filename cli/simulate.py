@@ -53,7 +53,8 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     src.add_argument("--spec", metavar="SCENE.toml", help="a scene spec file (TOML or JSON)")
     p.add_argument("--out", metavar="DIR", required=True, help="dataset directory to create")
     p.add_argument("--views", type=int, metavar="N", help="number of views (default: the scene's)")
-    p.add_argument("--size", type=int, metavar="PX", help="image width = height in pixels")
+    p.add_argument("--size", type=int, metavar="PX",
+                   help="image width in pixels (samples per line), and its height unless --lines is given")
     p.add_argument("--seed", type=int, metavar="S", help="random seed (default: the scene's)")
     p.add_argument("--effects", metavar="A,B,...",
                    help='comma-separated effects to simulate, "" for none (default: the scene\'s)')
@@ -67,6 +68,9 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     g.add_argument("--distance", type=float, metavar="M",
                    help="pinhole: camera distance from the aim point; pushbroom / rpc: orbit altitude (metres)")
     g.add_argument("--focal-px", type=float, metavar="PX", help="pinhole: focal length in pixels")
+    g.add_argument("--lines", type=int, metavar="N",
+                   help="pushbroom / rpc: image height in lines (default --size; an LROC NAC frame is 5064 "
+                        "samples x up to 52224 lines); simulated and written block by block")
     g.add_argument("--sun", type=_pair, metavar="AZ,EL",
                    help="one Sun for every view: azimuth (clockwise from north) and elevation, degrees")
     add_common(p)
@@ -84,7 +88,8 @@ def _pair(text: str) -> tuple[float, float]:
 
 #: flag -> scene-spec field path (lunar_satnerf.scene.with_overrides) of the view options
 _VIEW_FLAGS = {"rig": "views__rig", "off_nadir": "views__off_nadir_deg", "emission": "views__emission_deg",
-               "sensor": "views__sensor", "distance": "views__distance_m", "focal_px": "views__focal_px"}
+               "sensor": "views__sensor", "distance": "views__distance_m", "focal_px": "views__focal_px",
+               "lines": "views__lines_px"}
 
 
 def _view_overrides(args) -> dict:
@@ -100,7 +105,7 @@ def run(args) -> int:
     from lunar_satnerf.scene import simulate
     from lunar_satnerf.scene.simulate import resolve_spec
 
-    for key in ("views", "size"):
+    for key in ("views", "size", "lines"):
         v = getattr(args, key)
         if v is not None and v <= 0:
             raise UsageError(f"--{key} must be a positive integer, got {v}")

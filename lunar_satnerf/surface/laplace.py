@@ -143,8 +143,8 @@ class GaussianHeights:
         """Standard deviation ``(ny - 2, nx - 2)`` of the spline's value at its knots, from
         ``count`` samples."""
         x = self.samples(count, rng)
-        ky, kx = self.shape
-        vy = knot_stencils(ky, 1.0)["value"].toarray()
-        vx = knot_stencils(kx, 1.0)["value"].toarray()
-        h = np.einsum("ij,sjk,lk->sil", vy, x, vx)
+        # the knot value stencil (1, 4, 1) / 6 along rows, then columns (knot_stencils' "value",
+        # applied as slices: a dense (n - 2, n) matrix product per axis costs n times more)
+        h = (x[:, :-2] + 4.0 * x[:, 1:-1] + x[:, 2:]) / 6.0
+        h = (h[:, :, :-2] + 4.0 * h[:, :, 1:-1] + h[:, :, 2:]) / 6.0
         return np.sqrt(np.mean(h * h, axis=0))

@@ -484,3 +484,16 @@ def test_laplace_marginals_match_the_dense_inverse():
     exact = np.sqrt(np.diag(v @ np.linalg.inv(q) @ v.T)).reshape(ny - 2, nx - 2)
     np.testing.assert_allclose(std, exact, rtol=0.08)
     assert exact[:, -1].min() > 3 * exact[:, 0].max()
+
+
+def test_laplace_knot_values_are_the_splines_value_stencil():
+    """knot_std applies the (1, 4, 1) / 6 knot stencil of knot_stencils to the same samples,
+    to rounding."""
+    from lunar_satnerf.surface.laplace import GaussianHeights, curvature_operator, knot_stencils
+
+    ny, nx = 6, 11
+    post = GaussianHeights((ny, nx), np.linspace(1.0, 40.0, ny * nx), [(curvature_operator(ny, nx, 1.0, 2.0), 0.5)])
+    x = post.samples(5, np.random.default_rng(3))
+    vy, vx = knot_stencils(ny, 1.0)["value"].toarray(), knot_stencils(nx, 1.0)["value"].toarray()
+    want = np.sqrt(np.mean(np.stack([vy @ xs @ vx.T for xs in x]) ** 2, axis=0))
+    np.testing.assert_allclose(post.knot_std(5, np.random.default_rng(3)), want, rtol=1e-12)

@@ -14,6 +14,13 @@ earlier rows; the Markdown is rewritten from all rows, so parts can run at diffe
     ``--memory-gb`` (past it rays are cast per batch from pixel indices), and 2048 px
     (``--stored-factor``) once more with a budget that stores every ray. Peak RSS of the build process and the
     report's stage times (load, train, extract).
+``pushbroom``
+    one near-nadir pushbroom view 5064 samples wide (an LROC NAC line) and 2048 ... 20000 lines
+    long (``--lines``), at 0.59 m GSD over a strip scene sized to it (the ``large`` preset's
+    terrain and crater density, terrain nodes every 2 m, cast shadows, PSF and detector):
+    ``lunar-dem simulate --spec`` (which renders and writes the view block by block) and
+    ``lunar-dem build`` on it (``--iters`` fixed steps): wall time and peak RSS of each against
+    the image's pixels.
 ``tiles``
     the ``large`` preset (700 x 700 m, 4 pushbroom views of 384 px) built untiled and as 4 x 4
     tiles (``--tile-size 175 --tile-overlap 25``; part ``tiles-2x2``: 2 x 2 tiles of 350 + 50 m; the same
@@ -51,7 +58,9 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-PARTS = ("simulate", "images", "tiles", "tiles-2x2")
+PARTS = ("simulate", "images", "pushbroom", "tiles", "tiles-2x2")
+#: part pushbroom: samples per line (LROC NAC), GSD (m), terrain node spacing (m), craters per km^2
+NAC_SAMPLES, NAC_GSD_M, NAC_TERRAIN_M, NAC_CRATERS_PER_KM2 = 5064, 0.59, 2.0, 300.0
 #: the tile sites: 4 x 4 and 2 x 2 tiles of the large preset (part -> --tile-size, --tile-overlap args)
 TILE_GRIDS = {"tiles": ["--tile-size", "175", "--tile-overlap", "25"],
               "tiles-2x2": ["--tile-size", "350", "--tile-overlap", "50"]}
@@ -158,6 +167,52 @@ def part_images(work: Path, base_px: int, factors, iters: int, emit, stored_fact
         print(f"build 4 x {px} px (memory {mem or 'default'}): rc {r['rc']}, {r['wall_s']:.1f} s, "
               f"{r['rss_self_mb']:.0f} MiB, timings {row['timings']}", flush=True)
         shutil.rmtree(out, ignore_errors=True)
+
+
+def nac_spec(lines: int, samples: int = NAC_SAMPLES) -> dict:
+    """The scene spec (a dict) of part ``pushbroom``: one view of ``samples x lines`` (module docstring)."""
+    from lunar_satnerf.scene.presets import preset
+    from lunar_satnerf.scene.spec import spec_to_dict, with_overrides
+
+    coverage = 1.15
+    east, north = samples * NAC_GSD_M / coverage, lines * NAC_GSD_M / coverage
+    spec = with_overrides(
+        preset("large"), views=1, name=f"nac-strip-{lines}", extent_m=[east, north],
+        terrain__resolution_m=NAC_TERRAIN_M, terrain__craters__d_min_m=10.0,
+        terrain__craters__count=int(round(NAC_CRATERS_PER_KM2 * east * north / 1e6)),
+        views__size_px=samples, views__lines_px=lines, views__coverage=coverage,
+        # heading north (azimuth 270 + 90), so the strip's lines run along the scene's long side
+        views__explicit=[{"emission_deg": 5.0, "azimuth_deg": 270.0, "sun_elevation_deg": 25.0,
+                          "sun_azimuth_deg": 120.0}],
+        effects=["cast_shadows", "psf_blur", "sensor_noise"])
+    return spec_to_dict(spec)
+
+
+def part_pushbroom(work: Path, lines_list, iters: int, emit, samples: int = NAC_SAMPLES) -> None:
+    for lines in lines_list:
+        spec_path, ds, out = work / f"nac_{lines}.json", work / f"nac_{lines}", work / f"nac_build_{lines}"
+        spec_path.write_text(json.dumps(nac_spec(lines, samples), indent=1))
+        shutil.rmtree(ds, ignore_errors=True)
+        shutil.rmtree(out, ignore_errors=True)
+        sim = run_cli(["simulate", "--spec", spec_path, "--out", ds, "-q"])
+        row = {"part": "pushbroom", "samples": samples, "lines": lines, "pixels": samples * lines,
+               "sim_rc": sim["rc"], "sim_wall_s": sim["wall_s"], "sim_rss_mb": sim["rss_self_mb"]}
+        if sim["rc"] == 0:
+            m = json.loads((ds / "scene.json").read_text())
+            row.update(effect_seconds=m.get("effect_seconds"), gsd_m=m.get("gsd_m"),
+                       extent_m=nac_spec(lines, samples)["extent_m"],
+                       terrain_margin_m=(m.get("generator") or {}).get("terrain_margin_m"),
+                       image_mb=(ds / m["images"][0]["image"]).stat().st_size / 2 ** 20)
+            r = run_cli(["build", ds, "--out", out, "--quality", "draft", "--iters", iters, "-q"])
+            row.update({k: v for k, v in _build_row("pushbroom", r, out).items() if k != "part"}, iters=iters)
+        else:
+            row.update(rc=None, load=loadavg())
+        emit(row)
+        print(f"pushbroom {samples} x {lines}: simulate rc {sim['rc']} {sim['wall_s']:.0f} s "
+              f"{sim['rss_self_mb']:.0f} MiB; build rc {row.get('rc')} {row.get('wall_s') or 0:.0f} s "
+              f"{row.get('rss_mb') or 0:.0f} MiB, MAE {row.get('mae_gsd')} GSD", flush=True)
+        shutil.rmtree(out, ignore_errors=True)
+        shutil.rmtree(ds, ignore_errors=True)
 
 
 def _start_scheduler(work: Path):
@@ -309,6 +364,35 @@ def _tile_section(til: list) -> list:
     return L
 
 
+def _pushbroom_section(rows: list) -> list:
+    if not rows:
+        return []
+    r0 = rows[0]
+    L = _section(f"one NAC-size pushbroom view ({r0['samples']} samples, {NAC_GSD_M} m GSD; simulate, then build: "
+                 "default model, draft, fixed steps)",
+                 "| lines | Mpx | scene km | simulate s | simulate RSS MiB | image MiB | build rc | build s | load s | "
+                 "train s | extract s | build RSS MiB | DEM grid | MAE GSD | machine load |",
+                 "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---|")
+    for r in rows:
+        t = r.get("timings") or {}
+        ext = r.get("extent_m") or [0, 0]
+        L.append(f"| {r['lines']} | {r['pixels'] / 1e6:.1f} | {ext[0] / 1e3:.2f} x {ext[1] / 1e3:.2f} | "
+                 f"{r['sim_wall_s']:.0f} | {r['sim_rss_mb']:.0f} | {_fmt(r.get('image_mb'), '.0f')} | "
+                 f"{_fmt(r.get('rc'), 'd')} | {_fmt(r.get('wall_s'), '.0f')} | {_fmt(t.get('load'), '.1f')} | "
+                 f"{_fmt(t.get('train'), '.0f')} | {_fmt(t.get('extract'), '.0f')} | {_fmt(r.get('rss_mb'), '.0f')} | "
+                 f"{r.get('grid_shape')} | {_fmt(r.get('mae_gsd'))} | {r['load'][0]} |")
+    ok = [r for r in rows if r.get("rc") == 0 and r.get("timings")]
+    px = [r["pixels"] for r in ok]
+    L += ["", "Fitted exponents against pixels: simulate wall "
+          f"{_fmt(fit_exponent(px, [r['sim_wall_s'] for r in ok]))}, simulate RSS {_fmt(fit_exponent(px, [r['sim_rss_mb'] for r in ok]))}, "
+          f"build wall {_fmt(fit_exponent(px, [r['wall_s'] for r in ok]))}, build load "
+          f"{_fmt(fit_exponent(px, [r['timings']['load'] for r in ok]))}, extract {_fmt(fit_exponent(px, [r['timings']['extract'] for r in ok]))}, "
+          f"build RSS {_fmt(fit_exponent(px, [r['rss_mb'] for r in ok]))}. The scene grows with the view (same GSD), so "
+          "the terrain (2 m nodes), the truth products and the DEM grid grow with the pixels too: what is bounded is "
+          "the image's share (one block of rows while simulating, the training rays while building).", ""]
+    return L
+
+
 def write_markdown(doc: dict, path: Path) -> None:
     rows = doc["rows"]
     L = ["# How cost grows: image size, tiles, workers", "",
@@ -338,6 +422,7 @@ def write_markdown(doc: dict, path: Path) -> None:
         L += ["", "Fitted exponents against pixels (default budget): "
               + ", ".join(f"{k} {_fmt(fit_exponent(px, [r['timings'].get(k, 0) for r in d]))}" for k in ("load", "train", "extract"))
               + f", peak RSS {_fmt(fit_exponent(px, [r['rss_mb'] for r in d]))}.", ""]
+    L += _pushbroom_section([r for r in rows if r["part"] == "pushbroom"])
     for part in TILE_GRIDS:
         til = [r for r in rows if r["part"] == part]
         if til:
@@ -372,6 +457,7 @@ def main() -> int:
     p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler,2-workers:independent",
                    help="tiled runs: untiled, N-worker(s) or scheduler, each optionally :independent "
                         "(--tile-seams independent; default anchored)")
+    p.add_argument("--lines", default="2048,8192,20000", help="part pushbroom: the views' line counts")
     p.add_argument("--anchors", default=None, help="--anchors of the image-size builds (default: the model's)")
     p.add_argument("--stored-factor", type=int, default=8, help="the enlargement also built with every ray stored")
     p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
@@ -411,6 +497,9 @@ def main() -> int:
         elif part == "images":
             part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters, emit,
                         stored_factor=a.stored_factor, anchors=a.anchors)
+        elif part == "pushbroom":
+            part_pushbroom(work, [64, 128] if a.quick else [int(v) for v in a.lines.split(",")],
+                           5 if a.quick else a.iters, emit, samples=48 if a.quick else NAC_SAMPLES)
         elif part in TILE_GRIDS:
             part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","), emit, part)
         else:

@@ -237,22 +237,22 @@ def _sun_elevation_deg(ds: Dataset, sun) -> float:
 
 def _image_stats(ds: Dataset, i: int, warnings: list) -> dict:
     from .imageio import image_info
+    from .imagestats import scan_image
 
     rec = ds.images[i]
     info = image_info(rec.image)
     if info["dtype"] not in ("uint16", "float32"):
         warnings.append(f"image {rec.name!r}: {rec.image.name} is {info['dtype']}, not uint16 DN or float32 I/F "
                         f"(docs/formats.md); its values are used as {rec.units}")
-    vals = ds.load_image(i)
-    finite = np.isfinite(vals)
-    if not finite.any():
+    scan = scan_image(rec)  # strip by strip: an image of any size in bounded memory
+    if scan.finite_fraction == 0.0:
         raise DatasetError(f"image {rec.name!r}: every pixel of {rec.image.name} is NaN; fix the file or remove "
                            "it from scene.json")
-    v = vals[finite]
-    lo, hi, mean = float(v.min()), float(v.max()), float(v.mean())
+    lo, hi, mean = scan.min_if, scan.max_if, scan.mean_if
     elev = _sun_elevation_deg(ds, rec.sun_direction)
     stat = {"name": rec.name, "split": rec.split, "dtype": info["dtype"], "mean_if": mean, "min_if": lo,
-            "max_if": hi, "nan_fraction": float(1.0 - finite.mean()), "sun_elevation_deg": elev, "signal": hi > lo}
+            "max_if": hi, "nan_fraction": float(1.0 - scan.finite_fraction), "sun_elevation_deg": elev,
+            "signal": hi > lo}
     if hi == lo:
         what = "every pixel is 0" if hi == 0 else f"every pixel is {hi:g} (saturated or blank)"
         warnings.append(f"image {rec.name!r} carries no signal: {what}; it cannot constrain the DEM")

@@ -15,6 +15,8 @@ while it trains:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..models.base import SceneInfo
@@ -90,7 +92,7 @@ def saturation_levels(dataset, scene: SceneInfo) -> np.ndarray:
     A DN image saturates at its largest value when that value is a full-scale count
     ``2^k - 1`` (k = 8 ... 16) or when more than 0.5 % of its pixels share it.
     """
-    from ..imageio import read_image
+    from ..imagestats import scan_image
 
     out = np.full(scene.n_images, np.inf)
     full_scale = {2 ** k - 1 for k in SATURATION_BITS}
@@ -98,9 +100,11 @@ def saturation_levels(dataset, scene: SceneInfo) -> np.ndarray:
         rec = dataset.images[i]
         if rec.units != "DN":
             continue
-        raw = read_image(rec.image)
-        top = raw.max()
-        if int(top) in full_scale or float(np.mean(raw == top)) > SATURATED_SHARE:
+        scan = scan_image(rec)  # strip by strip, exact
+        top = scan.raw_max
+        if not math.isfinite(top):
+            continue
+        if int(top) in full_scale or scan.raw_max_share > SATURATED_SHARE:
             out[i] = (float(top) * rec.radiometric_scale + rec.radiometric_offset) / float(scene.intensity_scale)
     return out
 
@@ -113,14 +117,17 @@ def noise_weights(dataset, scene: SceneInfo, cap: float) -> np.ndarray:
     standard deviation of ``6 sigma`` for white noise; its robust spread
     ``1.4826 MAD / 6`` is taken over the darker (not saturated) half of the image, where texture
     is weakest and a long exposure's low noise floor shows. An image without such pixels (all
-    black) gets weight 1.
+    black) gets weight 1. An image over 4 Mpx is judged by its middle rows (4 Mpx of them,
+    :func:`lunar_satnerf.imagestats.central_rows`), so that the estimate holds bounded memory.
     """
     from scipy import ndimage
+
+    from ..imagestats import central_rows
 
     mask = IMMERKAER_MASK
     sig = np.full(scene.n_images, np.nan)
     for i in scene.train_images:
-        img = dataset.load_image(i)
+        img = central_rows(dataset.images[i])  # the whole image up to 4 Mpx, else its middle rows
         ok = np.isfinite(img) & (img < np.nanmax(img))
         if ok.sum() < NOISE_MIN_PIXELS:
             continue
@@ -142,6 +149,7 @@ def noise_weights(dataset, scene: SceneInfo, cap: float) -> np.ndarray:
 
 def estimate_albedo(dataset, scene: SceneInfo, reflectance: str) -> float:
     """Median over training images of ``median(I) / R_flat`` in normalised intensity units."""
+    from ..imagestats import sampled_image
     from ..photometry import photometric_angles, reflectance as refl_fn
 
     vals = []
@@ -152,7 +160,7 @@ def estimate_albedo(dataset, scene: SceneInfo, reflectance: str) -> float:
         r = float(refl_fn(reflectance, mu0, mu, alpha))
         if r < ALBEDO_MIN_REFLECTANCE:
             continue
-        img = dataset.load_image(i)
+        img = sampled_image(dataset.images[i])  # the whole image up to 4 Mpx, else every k-th row and column
         med = float(np.nanmedian(img)) / float(scene.intensity_scale)
         if med > 0:
             vals.append(med / r)

@@ -21,7 +21,7 @@ from cameras.lazy import lazy_package
 __all__ = lazy_package(__name__, """
     errors: DEMError
     grid: MapGrid resolve_crs same_crs crs_body iau_family_code equirectangular_crs polar_stereographic_crs
-    raster: DEM write_dem read_dem write_raster read_raster RasterWriter raster_info created_time
+    raster: DEM write_dem write_heights read_dem write_raster read_raster raster_grid RasterWriter raster_info created_time
     relief: hillshade
     stats: error_stats STAT_KEYS                                     # statistics and alignment
     align: align_to_points Alignment

@@ -41,7 +41,7 @@ from cameras.files import atomic_path, source_date_epoch, utc_time
 from cameras.frames import MOON, Body
 
 from .errors import DEMError
-from .grid import MapGrid, iau_family_code, resolve_crs, same_crs
+from .grid import MapGrid, _as_window, iau_family_code, resolve_crs, same_crs
 
 __all__ = [
     "DEM",
@@ -49,6 +49,8 @@ __all__ = [
     "read_dem",
     "write_raster",
     "read_raster",
+    "raster_grid",
+    "write_heights",
     "RasterWriter",
     "software_version",
     "VERTICAL_REFERENCE",
@@ -529,18 +531,26 @@ def write_dem(dem: DEM, path, tags=None) -> Path:
     """
     if not isinstance(dem, DEM):
         raise DEMError(f"write_dem needs a dem.DEM, got {type(dem).__name__}")
+    return write_heights(path, dem.heights, dem.grid, own_tags=dem.tags, tags=tags, nodata=dem.nodata)
+
+
+def write_heights(path, heights, grid: MapGrid, *, own_tags=None, tags=None, nodata=math.nan) -> Path:
+    """:func:`write_dem` of heights that need not be in memory: ``heights`` is anything of the
+    grid's shape that slices into arrays (an ``np.memmap``, :class:`dem.mosaic.TileStack`), written
+    in windows of rows (:func:`write_raster`). ``own_tags`` are the heights' own tags (a DEM's,
+    sanitised; their ``CREATED`` dropped), ``tags`` the caller's, as for :func:`write_dem`."""
     # tags inherited from a foreign file (a PDS label, an ISIS cube) may have any name: make them
     # valid GDAL metadata keys; the caller's own tags are checked strictly
-    merged = {re.sub(r"[^A-Z0-9_.\-]", "_", str(k).upper()): v for k, v in dem.tags.items()}
+    merged = {re.sub(r"[^A-Z0-9_.\-]", "_", str(k).upper()): v for k, v in (own_tags or {}).items()}
     # the DEM's own CREATED (read from an older file) is stale: the file written now is new
     merged.pop("PRODUCT", None)
     merged.pop("CREATED", None)
     merged.update({str(k).upper(): v for k, v in (tags or {}).items()})
-    merged.setdefault("VERTICAL_REFERENCE", vertical_reference(dem.grid.body))
+    merged.setdefault("VERTICAL_REFERENCE", vertical_reference(grid.body))
     for k in ("UNITS", "SOFTWARE", "BODY", "BODY_RADIUS_M", "IAU_2015_CODE", "AREA_OR_POINT"):
         merged.pop(k, None)
-    nodata = None if math.isnan(dem.nodata) else dem.nodata
-    return write_raster(path, dem.heights, dem.grid, kind="dem", units="metre", tags=merged, nodata=nodata)
+    nodata = None if math.isnan(nodata) else nodata
+    return write_raster(path, heights, grid, kind="dem", units="metre", tags=merged, nodata=nodata)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -598,8 +608,11 @@ def _grid_from_dataset(ds, path, tags) -> MapGrid:
     return MapGrid(crs, ds.transform, (ds.height, ds.width))
 
 
-def _read_band(path, band: int):
-    """``(scaled DN as float64 with NaN for no data, offset, unit, grid, tags)`` of one band."""
+def _read_band(path, band: int, window=None):
+    """``(scaled DN as float64 with NaN for no data, offset, unit, grid, tags)`` of one band (of a
+    ``window`` ``(row_off, col_off, height, width)`` of it, and that window's grid, if given)."""
+    from rasterio.windows import Window
+
     p = Path(path)
     with _open(p) as ds:
         if not 1 <= int(band) <= ds.count:
@@ -607,7 +620,12 @@ def _read_band(path, band: int):
         tags = dict(ds.tags())
         tags.update(ds.tags(int(band)))
         grid = _grid_from_dataset(ds, p, tags)
-        data = ds.read(int(band), masked=True)
+        win = None
+        if window is not None:
+            r0, c0, h, w = _as_window(window, grid.shape)
+            grid = grid.subgrid((r0, c0, h, w))
+            win = Window(c0, r0, w, h)
+        data = ds.read(int(band), masked=True, window=win)
         scale = ds.scales[int(band) - 1] if ds.scales else None
         offset = ds.offsets[int(band) - 1] if ds.offsets else None
         unit = (ds.units[int(band) - 1] if ds.units else None) or ""
@@ -619,15 +637,23 @@ def _read_band(path, band: int):
     return values, (0.0 if offset is None else float(offset)), unit, grid, tags
 
 
-def read_raster(path, band: int = 1):
+def read_raster(path, band: int = 1, window=None):
     """Read one band of any GDAL raster: ``(values, grid, tags)``.
 
     ``values`` is float64 ``(rows, cols)``, ``DN * scale + offset``, with NaN where the mask
     (nodata, alpha, or a non-finite value) says no data; ``tags`` merges the dataset's and the
-    band's metadata.
+    band's metadata. ``window`` ``(row_off, col_off, height, width)`` (or a rasterio Window)
+    reads only that block of cells, and ``grid`` is then the block's.
     """
-    values, offset, _, grid, tags = _read_band(path, band)
+    values, offset, _, grid, tags = _read_band(path, band, window)
     return values + offset, grid, tags
+
+
+def raster_grid(path) -> MapGrid:
+    """The :class:`~dem.grid.MapGrid` of a raster, without reading its cells."""
+    p = Path(path)
+    with _open(p) as ds:
+        return _grid_from_dataset(ds, p, dict(ds.tags()))
 
 
 _KM_UNITS = {"km", "kilometre", "kilometer", "kilometres", "kilometers"}

@@ -20,7 +20,9 @@ The stages (each timed in ``report.json``'s ``timings``):
     (:func:`dem.mosaic.solve_offsets`: datum differences the shared anchors left, zero on average,
     ``offset_m`` of each tile) and added to their DEMs; the seams again (``seams``, RMS also in
     GSD); then the tiles' DEM, albedo, shadow-free and uncertainty rasters feathered into
-    ``OUT/<product>.tif`` (:class:`dem.mosaic.Mosaic`) and a hillshade of the mosaic DEM;
+    ``OUT/<product>.tif`` and a hillshade of the mosaic DEM, block by block of rows from
+    windows of the tiles' files (:class:`dem.mosaic.TileStack`: neither a whole tile nor the
+    whole mosaic is held; the seams read only the overlaps);
 ``compare``
     the mosaic against the truth DEM where the dataset has one.
 
@@ -51,6 +53,8 @@ log = logging.getLogger("lunar_satnerf.tiledbuild")
 
 #: the tile products blended into the mosaic (the hillshade is recomputed from the mosaic DEM)
 MOSAIC_PRODUCTS = ("dem", "albedo", "shadowfree", "uncertainty")
+#: rows of the mosaic computed at a time for its hillshade (the other products: dem.write_raster's windows)
+MOSAIC_BLOCK_ROWS = 512
 
 
 def _mosaic_grid(ds, opts):
@@ -106,9 +110,12 @@ def _kept(report_path: Path) -> dict:
             "timings": report.get("timings")}
 
 
-def _seams(done: dict, grid_of, heights_of, gsd: float) -> list:
-    from dem.mosaic import seam_stats
+def _seams(done: dict, paths: dict, gsd: float, offsets: dict | None = None) -> list:
+    """Seam statistics of every pair of neighbouring finished tiles, read from their DEM files
+    (only the cells they share), with the tiles' vertical ``offsets`` where given."""
+    from dem.mosaic import seam_stats_files
 
+    offsets = offsets or {}
     names = sorted(done)
     seams = []
     for i, a in enumerate(names):
@@ -117,53 +124,62 @@ def _seams(done: dict, grid_of, heights_of, gsd: float) -> list:
             rb, cb = done[b]["row"], done[b]["col"]
             if max(abs(ra - rb), abs(ca - cb)) != 1:
                 continue
-            s = seam_stats(heights_of[a], grid_of[a], heights_of[b], grid_of[b])
+            s = seam_stats_files(paths[a], paths[b], offsets.get(a, 0.0), offsets.get(b, 0.0))
             if s["n"]:
                 seams.append({"tiles": [a, b], **s, "rms_gsd": s["rms"] / gsd})
     return seams
 
 
-def _read_tiles(out: Path, done: dict, fname: str) -> dict:
-    from dem import read_raster
-
+def _tile_files(out: Path, done: dict, fname: str) -> dict:
+    """``{tile: path}`` of one product of every finished tile, or {} when a tile lacks it."""
     paths = {n: out / TILES_DIR / n / fname for n in done}
-    if not all(p.is_file() for p in paths.values()):
-        return {}
-    return {n: read_raster(p)[:2] for n, p in paths.items()}
+    return paths if all(p.is_file() for p in paths.values()) else {}
 
 
-def _mosaic(out: Path, stage: Path, done: dict, grid, gsd: float, tags: dict) -> tuple[dict, dict, object]:
-    """Feather the finished tiles' products into ``stage``: the products written, the seams before
-    and after the tiles' joint vertical alignment and the offsets, the mosaic DEM."""
-    from dem import DEM, hillshade, write_dem, write_raster
-    from dem.mosaic import Mosaic, solve_offsets
+def _write_hillshade(path: Path, stack, grid, tags: dict) -> None:
+    """The mosaic DEM's hillshade, block by block of rows, each with a row of the mosaic above
+    and below (the slope stencil's reach), so the blocks join as one hillshade of the whole."""
+    from dem import DEM, RasterWriter, hillshade
+
+    rows = MOSAIC_BLOCK_ROWS
+    with RasterWriter(path, grid, kind="hillshade", units="1", tags=tags) as w:
+        for r0 in range(0, grid.height, rows):
+            r1 = min(grid.height, r0 + rows)
+            a, b = max(0, r0 - 1), min(grid.height, r1 + 1)
+            sub = grid.subgrid((a, 0, b - a, grid.width))
+            shade = hillshade(DEM(stack.rows(a, b), sub))
+            w.write(np.asarray(shade[r0 - a:r1 - a], dtype=np.float32), row_off=r0)
+
+
+def _mosaic(out: Path, stage: Path, done: dict, grid, gsd: float, tags: dict) -> tuple[dict, dict]:
+    """Feather the finished tiles' products into ``stage``, block by block of rows (each tile is
+    read by windows, the mosaic never held whole: :class:`dem.mosaic.TileStack`): the products
+    written, and the seams before and after the tiles' joint vertical alignment and the offsets."""
+    from dem import write_heights, write_raster
+    from dem.mosaic import TileStack, solve_offsets
 
     from .pipeline import PRODUCTS
 
-    dems = _read_tiles(out, done, PRODUCTS["dem"][0])
-    raw = _seams(done, {n: g for n, (_, g) in dems.items()}, {n: v for n, (v, _) in dems.items()}, gsd)
+    dem_files = _tile_files(out, done, PRODUCTS["dem"][0])
+    raw = _seams(done, dem_files, gsd)
     offsets = solve_offsets(sorted(done), raw)
-    dems = {n: (v + offsets[n], g) for n, (v, g) in dems.items()}
-    seams = _seams(done, {n: g for n, (_, g) in dems.items()}, {n: v for n, (v, _) in dems.items()}, gsd)
+    seams = _seams(done, dem_files, gsd, offsets)
     written = {}
     for product in MOSAIC_PRODUCTS:
         fname, units = PRODUCTS[product]
-        tiles = dems if product == "dem" else _read_tiles(out, done, fname)
-        if not tiles:
+        files = _tile_files(out, done, fname)
+        if not files:
             continue
-        m = Mosaic(grid)
-        for values, sub in tiles.values():
-            m.add(values, sub)
+        stack = TileStack(grid, files, offsets if product == "dem" else None)
         if product == "dem":
-            mosaic_dem = DEM(m.values(), grid)
-            write_dem(mosaic_dem, stage / fname, tags=tags)
+            write_heights(stage / fname, stack, grid, tags=tags)
+            dem_stack = stack
         else:
-            write_raster(stage / fname, m.values().astype(np.float32), grid, kind=product, units=units, tags=tags)
+            write_raster(stage / fname, stack, grid, kind=product, units=units, tags=tags)
         written[product] = fname
-    write_raster(stage / PRODUCTS["hillshade"][0], np.asarray(hillshade(mosaic_dem), dtype=np.float32), grid,
-                 kind="hillshade", units="1", tags=tags)
+    _write_hillshade(stage / PRODUCTS["hillshade"][0], dem_stack, grid, tags)
     written["hillshade"] = PRODUCTS["hillshade"][0]
-    return written, {"seams": seams, "seams_unaligned": raw, "tile_offsets_m": offsets}, mosaic_dem
+    return written, {"seams": seams, "seams_unaligned": raw, "tile_offsets_m": offsets}
 
 
 def _run(jobs: list, tiles, client, ds, out: Path, records: list) -> dict:
@@ -234,7 +250,7 @@ def _finish(out: Path, ds, opts, tiles, records: list, results: dict, grid, post
     try:
         t = time.perf_counter()
         tags = {"MODEL": opts.model or "", "TILES": [r["name"] for r in done.values()]}
-        written, seams, mosaic_dem = _mosaic(out, stage, done, grid, ds.gsd_m, tags)
+        written, seams = _mosaic(out, stage, done, grid, ds.gsd_m, tags)
         for r in records:
             if r["name"] in seams["tile_offsets_m"]:
                 r["offset_m"] = seams["tile_offsets_m"][r["name"]]
@@ -244,7 +260,9 @@ def _finish(out: Path, ds, opts, tiles, records: list, results: dict, grid, post
         if "dem" in ds.truth:
             from .scoring import TruthScorer
 
-            truth = TruthScorer(ds).score(mosaic_dem)
+            from dem import read_dem
+
+            truth = TruthScorer(ds).score(read_dem(stage / written["dem"]))  # the product as written
         timings["compare"] = time.perf_counter() - t
         timings["total"] = sum(v for k, v in timings.items() if k != "total")
         report = json_ready({

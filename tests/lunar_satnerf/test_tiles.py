@@ -8,9 +8,11 @@ import shutil
 import numpy as np
 import pytest
 from affine import Affine
+from hypothesis import given, settings, strategies as st
 
 from dem import DEMError, MapGrid
-from dem.mosaic import Mosaic, feather_weights, offset_in, seam_stats, solve_offsets
+from dem import read_dem, write_heights, write_raster
+from dem.mosaic import Mosaic, TileStack, feather_weights, offset_in, seam_stats, seam_stats_files, solve_offsets
 from lunar_satnerf.errors import ConfigError
 from lunar_satnerf.tiles import TileOptions, tile_grid, tile_manifest
 
@@ -91,6 +93,46 @@ def test_mosaic_hole_filled_by_neighbour():
     assert seam_stats(a, _grid(0.0, 8.0, (8, 8)), b, _grid(4.0, 8.0, (8, 8)))["n"] == 32 - 6 - 1
     # tiles that do not overlap have no seam
     assert seam_stats(a, _grid(0.0, 8.0, (8, 8)), b, _grid(8.0, 8.0, (8, 8)))["n"] == 0
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(1, 4), st.integers(1, 4), st.integers(0, 3), st.integers(1, 9), st.integers(0, 2 ** 31))
+def test_a_mosaic_streamed_from_files_equals_the_one_in_memory(tmp_path_factory, nr, nc, overlap, block, seed):
+    """TileStack reads the tiles' files by windows, a block of rows at a time; its mosaic is
+    Mosaic's (holes, offsets and tiles reaching past the grid included), and so is a DEM written
+    from it; the seams read from the overlaps are those of the whole tiles."""
+    rng = np.random.default_rng(seed)
+    folder = tmp_path_factory.mktemp("stack")
+    core = 5
+    g = _grid(0.0, 30.0, (nr * core, nc * core))
+    mem, files, offsets, grids, arrays = Mosaic(g), {}, {}, {}, {}
+    for r in range(nr):
+        for c in range(nc):
+            shape = (core + overlap + (r == nr - 1), core + overlap)  # the last row reaches past the grid
+            sub = _grid(float(c * core), 30.0 - r * core, shape)
+            v = rng.normal(100.0, 5.0, shape)
+            v[rng.uniform(size=shape) < 0.15] = np.nan
+            name = f"{r}_{c}"
+            offsets[name] = float(rng.normal(0.0, 2.0))
+            files[name] = write_raster(folder / f"{name}.tif", v, sub, kind="dem", units="metre")
+            stored = read_dem(files[name]).heights.astype(np.float64)  # float32 on disk
+            mem.add(stored + offsets[name], sub)
+            grids[name], arrays[name] = sub, stored
+    stack = TileStack(g, files, offsets)
+    want = mem.values()
+    got = np.concatenate([stack.rows(r0, r0 + block) for r0 in range(0, g.shape[0], block)])
+    np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(stack[..., 2:4, :], want[2:4], rtol=1e-15, equal_nan=True)
+    write_heights(folder / "mosaic.tif", stack, g)
+    np.testing.assert_array_equal(read_dem(folder / "mosaic.tif").heights, want.astype(np.float32))
+    if nc > 1:
+        a, b = "0_0", "0_1"
+        whole = seam_stats(arrays[a] + offsets[a], grids[a], arrays[b] + offsets[b], grids[b])
+        part = seam_stats_files(files[a], files[b], offsets[a], offsets[b])
+        assert part["n"] == whole["n"] and (whole["n"] == 0) == (overlap == 0)
+        if whole["n"]:
+            assert part["mean"] == pytest.approx(whole["mean"], rel=1e-12, abs=1e-12)
+            assert part["rms"] == pytest.approx(whole["rms"], rel=1e-12)
 
 
 @pytest.fixture(scope="module")

@@ -147,6 +147,9 @@ class SurfaceOptions:
     albedo_init: float = _f(0.0, "initial albedo in normalised intensity units (0: estimated from the images)", ge=0)
     uncertainty_cell_gsd: float = _f(2.0, "cell size of the height level the uncertainty layer is computed on, in "
                                           "GSD (the finest level at least this coarse)", gt=0)
+    uncertainty_knots_max: int = _f(2 ** 17, "cap on the control points of the uncertainty level (a coarser level "
+                                             "beyond it): the sparse factorisation's memory grows faster than they "
+                                             "do, ~0.7 GB at 2^17", ge=16)
     noise_weight_max: float = _f(3.0, "cap on the inverse-noise-variance weight of an image relative to the "
                                         "noisiest one (1: all images weigh the same)", ge=0)
 
@@ -663,9 +666,12 @@ class SurfaceField(FieldModel):
 
     def uncertainty_level(self) -> int:
         """The height level the uncertainty is computed on: the finest whose cells are at least
-        ``uncertainty_cell_gsd`` GSD (the coarsest when none is)."""
-        cells = [(self.bounds[1] - self.bounds[0]) / r for r in self.height.resolutions]
-        ok = [k for k, c in enumerate(cells) if c >= self.opts.uncertainty_cell_gsd * self._gsd_u * (1 - 1e-9)]
+        ``uncertainty_cell_gsd`` GSD and whose control points are at most
+        ``uncertainty_knots_max`` (the coarsest when none is)."""
+        res = self.height.resolutions
+        cells = [(self.bounds[1] - self.bounds[0]) / r for r in res]
+        ok = [k for k, c in enumerate(cells) if c >= self.opts.uncertainty_cell_gsd * self._gsd_u * (1 - 1e-9)
+              and (res[k] + 3) ** 2 <= self.opts.uncertainty_knots_max]
         return ok[-1] if ok else 0
 
     @torch.no_grad()

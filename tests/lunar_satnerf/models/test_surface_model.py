@@ -294,6 +294,26 @@ def test_uncertainty_layer(trained):
     assert np.median(unc) < trained.scene.slab_thickness * trained.normalization.scale
 
 
+def test_uncertainty_level_keeps_under_its_knot_cap(trained):
+    """A site too large for the 2-GSD level's sparse factorisation takes a coarser level (the
+    cap bounds the memory: 1024 x 1024 cells once held 14 GB)."""
+    import dataclasses
+
+    model = trained.model
+    free = model.uncertainty_level()
+    res = model.height.resolutions
+    assert free > 0, res
+    was = model.opts
+    try:
+        model.opts = dataclasses.replace(was, uncertainty_knots_max=(res[free] + 3) ** 2 - 1)
+        capped = model.uncertainty_level()
+        assert capped == free - 1 and (res[capped] + 3) ** 2 <= model.opts.uncertainty_knots_max
+        model.opts = dataclasses.replace(was, uncertainty_knots_max=16)
+        assert model.uncertainty_level() == 0
+    finally:
+        model.opts = was
+
+
 def test_save_and_load_round_trip(trained, tmp_path):
     path = trained.save(tmp_path / "f.pt")
     back = load_field(path)

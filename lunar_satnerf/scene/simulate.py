@@ -163,6 +163,27 @@ def _auto_margin(spec: SceneSpec, frame, views, bounds) -> float:
     return min(need, cap) + 8.0 * spec.resolution
 
 
+#: most terrain nodes a scene may have: the height field, its spline coefficients, the shadow
+#: lookups (four times the nodes) and the normalisation's copies take ~100 bytes per node
+MAX_TERRAIN_NODES = 40_000_000
+
+
+def _check_terrain_size(spec: SceneSpec, margin: float) -> None:
+    """Refuse a terrain too large to hold (e.g. views of many pixels over a small scene, whose
+    default node spacing follows the pixels), before anything is allocated."""
+    from .terrain import terrain_grid
+
+    _, _, rows, cols = terrain_grid(spec.extent_m, margin, spec.resolution)
+    if rows * cols > MAX_TERRAIN_NODES:
+        need = MAX_TERRAIN_NODES ** 0.5
+        coarser = spec.resolution * math.sqrt(rows * cols) / need
+        raise SceneSpecError(
+            f"terrain.resolution_m: the terrain would have {rows} x {cols} nodes every {spec.resolution:.3g} m "
+            f"(~{rows * cols * 100 / 2 ** 30:.0f} GB; at most {MAX_TERRAIN_NODES:,}); set terrain.resolution_m to "
+            f"{coarser:.2g} m or more, or make the scene's extent_m match the views (their GSD is "
+            f"{spec.nominal_gsd_m:.3g} m)")
+
+
 @dataclass
 class BuiltScene:
     """The simulated world before any view is rendered (see :func:`build_scene`)."""
@@ -200,6 +221,7 @@ def build_scene(spec: SceneSpec) -> BuiltScene:
     bounds = (-0.5 * ew, 0.5 * ew, -0.5 * nw, 0.5 * nw)
     views = _sensors.view_geometry(spec, _rng(seed, _VIEWS))
     margin = _auto_margin(spec, frame, views, bounds)
+    _check_terrain_size(spec, margin)
     hf, craters = build_terrain(spec.terrain, spec.extent_m, margin, _rng(seed, _CRATERS), _rng(seed, _TERRAIN), MOON,
                                 spec.resolution)
     posting = spec.output.dem_posting_m or spec.resolution

@@ -154,3 +154,14 @@ def test_pushbroom_lines_set_the_height_and_the_gsd():
         with_overrides(preset("small"), views__lines_px=512)
     with pytest.raises(SceneSpecError, match="views.lines_px"):
         with_overrides(preset("large"), views__lines_px=4)
+
+
+def test_a_terrain_too_large_to_hold_is_refused_before_anything_is_written(tmp_path):
+    """NAC-size views over the 700 m preset would put terrain nodes every 2.7 cm (1.4e9 nodes):
+    refused with the spacing that fits, and nothing written."""
+    from lunar_satnerf.scene import simulate
+
+    with pytest.raises(SceneSpecError, match=r"terrain.resolution_m: the terrain would have 36834 x 36834 nodes.*"
+                                             r"set terrain.resolution_m to 0.16 m or more"):
+        simulate("large", tmp_path / "ds", views=1, size=5064, views__lines_px=20000)
+    assert list(tmp_path.iterdir()) == []

@@ -32,9 +32,10 @@ neighbours through the prior, and its variance grows with the distance to what i
 instead of being a constant cap. The marginal variances of ``Q^{-1}`` come from perturbation
 samples: with ``b = Q_d^{1/2} e_1 + c_c^{1/2} D^T e_2 + c_a^{1/2} A^T e_3`` (independent standard
 normal ``e``) the solution of ``Q x = b`` has covariance ``Q^{-1}``; ``Q`` is factorised once
-(sparse LU, columns ordered by minimum degree on ``Q^T + Q``, the ordering for a symmetric
-matrix: on a 363 x 363 grid it takes 6 s and 0.7 GB where the default column ordering takes
-14 s and 1.0 GB). The height at a knot is ``(1, 4, 1) / 6`` of the control points along each axis.
+(sparse LU in symmetric mode: diagonal pivots, stable for a positive definite matrix, and
+columns ordered by minimum degree on ``Q^T + Q``. With SuperLU's defaults -- partial pivoting,
+column ordering -- 1400 LOLA anchors on a 259 x 259 level made it exchange rows and fill in:
+77-257 s and 3-5x the factor's entries, against 2.7 s; 6 s and 0.7 GB on a 363 x 363 level). The height at a knot is ``(1, 4, 1) / 6`` of the control points along each axis.
 """
 
 from __future__ import annotations
@@ -128,7 +129,11 @@ class GaussianHeights:
         scale = max(float(q.diagonal().mean()), 1e-300)
         self.ridge = ridge * scale
         self.data_diag = d
-        self._lu = splu((q + self.ridge * sp.identity(n)).tocsc(), permc_spec="MMD_AT_PLUS_A")
+        # Q is symmetric positive definite: pivots on the diagonal (no row exchanges, which strong
+        # anchors otherwise provoke and which destroy the ordering's sparsity), columns ordered by
+        # minimum degree on Q^T + Q
+        self._lu = splu((q + self.ridge * sp.identity(n)).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                        diag_pivot_thresh=0.0, options={"SymmetricMode": True})
 
     def samples(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """``(count, ny, nx)`` draws of the coefficients' deviation from the mean."""

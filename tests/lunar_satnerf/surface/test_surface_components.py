@@ -497,3 +497,27 @@ def test_laplace_knot_values_are_the_splines_value_stencil():
     vy, vx = knot_stencils(ny, 1.0)["value"].toarray(), knot_stencils(nx, 1.0)["value"].toarray()
     want = np.sqrt(np.mean(np.stack([vy @ xs @ vx.T for xs in x]) ** 2, axis=0))
     np.testing.assert_allclose(post.knot_std(5, np.random.default_rng(3)), want, rtol=1e-12)
+
+
+def test_laplace_factor_keeps_its_sparsity_under_strong_anchors():
+    """Strong anchors must not make the factorisation pivot off the diagonal: the factor of the
+    precision with 300 anchors weighted 1e7 has no more entries than the anchors' own couplings
+    add to it (row exchanges tripled it on a 259 x 259 level and took 100 times longer), and its
+    draws still solve the system."""
+    from lunar_satnerf.surface.laplace import GaussianHeights, bspline_design, curvature_operator
+
+    n = 60
+    rng = np.random.default_rng(0)
+    data = rng.uniform(0.0, 50.0, n * n)
+    data[: n * 10] = 0.0                      # ground no image informs
+    curv = (curvature_operator(n, n, 1.0, 0.4), 1e-3)
+    plain = GaussianHeights((n, n), data, [curv])
+    anchors = bspline_design(rng.uniform(-1, 1, (300, 2)), (-1, 1, -1, 1), n - 3)
+    strong = GaussianHeights((n, n), data, [curv, (anchors, 1e7)])
+    fill = lambda g: g._lu.L.nnz + g._lu.U.nnz  # noqa: E731
+    assert fill(strong) < 1.3 * fill(plain), (fill(strong), fill(plain))
+    b = rng.standard_normal(n * n)
+    q = strong._lu.solve(b)
+    import scipy.sparse as sp
+    full = sp.diags(data + strong.ridge) + 1e-3 * (curv[0].T @ curv[0]) + 1e7 * (anchors.T @ anchors)
+    assert np.linalg.norm(full @ q - b) / np.linalg.norm(b) < 1e-8

@@ -106,9 +106,11 @@ class PoseOptions:
                                       "alone (none); auto: lola where the model anchors on LOLA, else the --fix cameras where given, else mean",
                               check=_datum_ok)
     fix: tuple = option_field((), "hold this image's camera as it is (an image name; repeatable)", metavar="IMAGE")
-    pose_rays: str = option_field("all", "which rays move the corrections: all, or lit (the field sees the ground "
-                                         "sunlit and fits the pixel within 3 robust sigmas: mispredicted shadow "
-                                         "edges under a low Sun do not drag the pointing)", ("all", "lit"))
+    pose_rays: str = option_field("lit", "which rays move the corrections: lit (the field sees the ground sunlit "
+                                         "and fits the pixel within 3 robust sigmas: mispredicted shadow edges under "
+                                         "a low Sun do not drag the pointing; on polar, 8 views, 3 px bias: 1.59 px "
+                                         "left against 3.22 with all, on large 0.50 against 0.51), or all",
+                                  ("all", "lit"))
 
     def __post_init__(self):
         fix = (self.fix,) if isinstance(self.fix, str) else tuple(str(f) for f in self.fix)

@@ -521,6 +521,9 @@ class ImageRays:
     sun: torch.Tensor
     intensity_scale: float
     pixels: np.ndarray = field(repr=False, default=None)
+    #: how many rays these stand for: ``len(self)`` unless ``max_rays_per_image`` thinned the
+    #: images, then each image's kept rays scaled by its window's pixels over those it sampled
+    population: float | None = None
 
     def __len__(self) -> int:
         return int(self.origins.shape[0])
@@ -536,7 +539,7 @@ def _window_rays(dataset, i: int, norm: SceneNormalization, cap: int | None, rng
     box = norm.lateral_box(lateral)
     window = (0, 0, cam.width, cam.height) if box is None else footprint_window(cam, norm.frame, box, norm.altitude)
     if window is None:
-        return i, []
+        return i, [], 1.0
     c0, r0, c1, r1 = window
     with WindowedImage(rec.image, rec.radiometric_scale, rec.radiometric_offset) as img:
         if (img.width, img.height) != (cam.width, cam.height):
@@ -558,7 +561,7 @@ def _window_rays(dataset, i: int, norm: SceneNormalization, cap: int | None, rng
             chunks.append({"origins": bundle.origins[keep].astype(np.float32), "dirs": bundle.dirs[keep].astype(np.float32),
                            "near": bundle.near[keep].astype(np.float32), "far": bundle.far[keep].astype(np.float32),
                            "vals": vals[keep], "pix": pix[keep]})
-    return i, chunks
+    return i, chunks, (area / sel.size if sel is not None else 1.0)
 
 
 def dataset_rays(dataset, norm: SceneNormalization, indices, intensity_scale: float | None = None,
@@ -580,7 +583,8 @@ def dataset_rays(dataset, norm: SceneNormalization, indices, intensity_scale: fl
                            "'split': 'train' in scene.json")
     rng = np.random.default_rng(seed)
     parts = [_window_rays(dataset, i, norm, max_rays_per_image, rng, lateral) for i in indices]
-    parts = [(i, {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}) for i, chunks in parts if chunks]
+    population = sum(sum(len(c["vals"]) for c in chunks) * thinning for _, chunks, thinning in parts)
+    parts = [(i, {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}) for i, chunks, _ in parts if chunks]
     kept_vals = np.concatenate([p["vals"] for _, p in parts]) if parts else np.zeros(0)
     if kept_vals.size == 0:
         raise DatasetError("no pixel of the training images sees the scene's altitude slab inside its bounds; "
@@ -601,4 +605,5 @@ def dataset_rays(dataset, norm: SceneNormalization, indices, intensity_scale: fl
         sun=sun,
         intensity_scale=float(intensity_scale),
         pixels=np.concatenate([p["pix"] for _, p in parts]),
+        population=float(population),
     )

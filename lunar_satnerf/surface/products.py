@@ -12,6 +12,8 @@ for this model only reflects the S-density's width.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -52,11 +54,14 @@ def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int =
     ds = field_.dataset
     norm = field_.normalization
     train = list(field_.scene.train_images)
+    # a seeded subset of each image's pixels, cast: never every ray of a large image (a 5064 x
+    # 8192 view's would take 2.5 GB); their information is scaled to all the rays they stand for
+    per_image = 2 * math.ceil(max(1, int(max_rays)) / max(1, len(train)))
     rays = dataset_rays(ds, norm, train, intensity_scale=field_.scene.intensity_scale,
-                        lateral=model.lateral_bounds or True)
-    n_all = len(rays)
+                        max_rays_per_image=per_image, seed=int(seed), lateral=model.lateral_bounds or True)
+    n_all = int(round(rays.population))
     gen = torch.Generator().manual_seed(int(seed))
-    pick = torch.randperm(n_all, generator=gen)[:max(1, int(max_rays))]
+    pick = torch.randperm(len(rays), generator=gen)[:max(1, int(max_rays))]
     batch = RayBatch(rays.origins[pick], rays.dirs[pick], rays.near[pick], rays.far[pick],
                      rays.sun[rays.image[pick]], rays.image[pick])
     sig = model.height_uncertainty(batch, rays.target[pick], n_rays=n_all, probes=probes, samples=samples,

@@ -149,6 +149,11 @@ def test_dataset_rays_keep_ground_rays_and_scale_intensities(tiny_dataset):
     np.testing.assert_allclose(rays.sun.norm(dim=-1).numpy(), 1.0, atol=1e-6)
     sub = dataset_rays(ds, norm, [0], max_rays_per_image=50)
     assert len(sub) <= 50
+    # what a thinned set stands for: the image's kept rays, estimated from its sample
+    assert rays.population == len(rays)
+    whole = len(dataset_rays(ds, norm, [0]))
+    thinned = dataset_rays(ds, norm, [0], max_rays_per_image=300, seed=4)
+    assert len(thinned) <= 300 and thinned.population == pytest.approx(whole, rel=0.08)
 
 
 def test_bad_inputs_raise_package_errors():

@@ -457,7 +457,8 @@ def main() -> int:
     p.add_argument("--tile-modes", default="untiled,1-worker,2-workers,scheduler,2-workers:independent",
                    help="tiled runs: untiled, N-worker(s) or scheduler, each optionally :independent "
                         "(--tile-seams independent; default anchored)")
-    p.add_argument("--lines", default="2048,8192,20000", help="part pushbroom: the views' line counts")
+    p.add_argument("--lines", default="2048,8192,20000",
+                   help="part pushbroom: the views' line counts (rows of other line counts are kept)")
     p.add_argument("--anchors", default=None, help="--anchors of the image-size builds (default: the model's)")
     p.add_argument("--stored-factor", type=int, default=8, help="the enlargement also built with every ray stored")
     p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
@@ -485,11 +486,14 @@ def main() -> int:
         out_json.write_text(json.dumps(doc, indent=1) + "\n")
         write_markdown(doc, out_md)
 
+    lines = [int(v) for v in a.lines.split(",")]
     for part in parts:
-        doc["rows"] = [r for r in doc["rows"] if r["part"] != part]
+        # a part's rows are replaced; part pushbroom keeps the rows of line counts not measured now
+        doc["rows"] = [r for r in doc["rows"] if r["part"] != part or (part == "pushbroom" and r.get("lines") not in lines)]
 
         def emit(row):
             doc["rows"].append(row)
+            doc["rows"].sort(key=lambda r: (r["part"], r.get("lines", 0)))
             save()
 
         if part == "simulate":
@@ -498,7 +502,7 @@ def main() -> int:
             part_images(work, 32 if a.quick else 256, [1, 2] if a.quick else factors, 5 if a.quick else a.iters, emit,
                         stored_factor=a.stored_factor, anchors=a.anchors)
         elif part == "pushbroom":
-            part_pushbroom(work, [64, 128] if a.quick else [int(v) for v in a.lines.split(",")],
+            part_pushbroom(work, [64, 128] if a.quick else lines,
                            5 if a.quick else a.iters, emit, samples=48 if a.quick else NAC_SAMPLES)
         elif part in TILE_GRIDS:
             part_tiles(work, 128 if a.quick else 384, 5 if a.quick else a.iters, a.tile_modes.split(","), emit, part)

@@ -291,6 +291,14 @@ def paper_estimate(rows: list) -> dict | None:
         secs.append(u["timings"]["extract"])
     b, a = np.polyfit(cells, secs, 1) if len(set(cells)) > 1 else (secs[-1] / cells[-1], 0.0)
     extract_per_cell, extract_fixed = (float(b), float(a)) if b > 0 else (secs[-1] / cells[-1], 0.0)
+    # the tiles' grids hardly differ in size, so their line is noise; the NAC-size builds' grids
+    # (0.9-3.5 M cells) measure the cost per cell where it dominates
+    big = [(float(np.prod(u["grid_shape"])), u["timings"]["extract"]) for u in rows
+           if u["part"] == "pushbroom" and u.get("rc") == 0 and u.get("timings") and u.get("grid_shape")]
+    extract_from = "tiles"
+    if big:
+        extract_per_cell = float(np.median([t / c for c, t in big]))
+        extract_fixed, extract_from = 0.0, "pushbroom"
     overhead = float(np.median([t["seconds"] - sum(t["timings"].get(k, 0.0) for k in ("train", "extract"))
                                 for t in done])) + extract_fixed
     n_side = math.ceil(PAPER_SITE_M / PAPER_TILE_M)
@@ -300,7 +308,7 @@ def paper_estimate(rows: list) -> dict | None:
 
     steps = {q: make_config("surface", q).train.iters for q in ("draft", "standard")}
     per_tile = {q: steps[q] * train_per_step + tile_cells * extract_per_cell + overhead for q in steps}
-    return {"from": r["mode"], "tiles": n_tiles, "tile_cells": tile_cells, "train_s_per_step": train_per_step,
+    return {"from": r["mode"], "extract_from": extract_from, "tiles": n_tiles, "tile_cells": tile_cells, "train_s_per_step": train_per_step,
             "extract_s_per_cell": extract_per_cell, "overhead_s": overhead, "steps": steps, "per_tile_s": per_tile,
             "wall_h": {q: {n: math.ceil(n_tiles / n) * per_tile[q] / 3600 for n in (1, 2, 16, 64, 400)}
                        for q in per_tile}}
@@ -435,9 +443,13 @@ def write_markdown(doc: dict, path: Path) -> None:
               f"{est['train_s_per_step'] * 1e3:.0f} ms per step (the train stage over its steps; a fixed batch, so "
               "independent of the tile's area, but it holds the tile's one-off anchor set-up - tie-point matching - "
               "which more steps would spread), "
-              f"extraction {est['extract_s_per_cell'] * 1e6:.1f} us per DEM cell (a line through the tiles' and the untiled "
-              f"build's extraction times), {est['overhead_s']:.1f} s per tile otherwise (start, load, compare, write, "
-              "and the line's intercept). CPU only: no GPU was available to this task.", "",
+              f"extraction {est['extract_s_per_cell'] * 1e6:.1f} us per DEM cell ("
+              + ("the median over the NAC-size pushbroom builds above, whose grids of 0.9 M cells and more make "
+                 "the per-cell cost dominate" if est.get("extract_from") == "pushbroom" else
+                 "a line through the tiles' and the untiled build's extraction times")
+              + f"), {est['overhead_s']:.1f} s per tile otherwise (start, load, compare, write"
+              + (", and the line's intercept" if est.get("extract_from") != "pushbroom" else "")
+              + "). CPU only: no GPU was available to this task.", "",
               "| quality (steps) | per tile s | 1 worker h | 2 | 16 | 64 | 400 |", "|---|---:|---:|---:|---:|---:|---:|"]
         for q, s in est["per_tile_s"].items():
             w = est["wall_h"][q]
@@ -463,9 +475,10 @@ def main() -> int:
     p.add_argument("--stored-factor", type=int, default=8, help="the enlargement also built with every ray stored")
     p.add_argument("--quick", action="store_true", help="small sizes, nothing written under docs/")
     p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "scale.md"))
-    p.add_argument("--merge", nargs="*", default=[], metavar="JSON",
+    p.add_argument("--merge", nargs="*", default=[], metavar="JSON[:PARTS]",
                    help="take the parts measured into other runs' scale.json files (run at the same time "
-                        "in other --work folders), replacing those parts here, and rewrite the Markdown")
+                        "in other --work folders; only PARTS, comma-separated, where given), replacing those "
+                        "parts here, and rewrite the Markdown")
     a = p.parse_args()
     from machine_info import cpu_model
 
@@ -478,7 +491,10 @@ def main() -> int:
     doc["machine"] = f"{cpu_model('unknown CPU')}, {os.cpu_count()} cores, {socket.gethostname()}"
     factors = [int(v) for v in a.factors.split(",")]
     for other in a.merge:
-        rows = json.loads(Path(other).read_text())["rows"]
+        path, _, only = other.partition(":")
+        rows = json.loads(Path(path).read_text())["rows"]
+        if only:
+            rows = [r for r in rows if r["part"] in only.split(",")]
         got = {r["part"] for r in rows}
         doc["rows"] = [r for r in doc["rows"] if r["part"] not in got] + rows
         parts = [q for q in parts if q not in got]

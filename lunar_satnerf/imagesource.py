@@ -82,7 +82,8 @@ class WindowedImage:
             raise DatasetError(f"{self.path} is closed; open a new WindowedImage")
         data = self._inp.read_scanlines(0, 0, r0, r1, 0, 0, 1, self._fmt)
         if data is None or np.size(data) == 0:
-            raise DatasetError(f"cannot read rows {r0}-{r1} of {self.path}: {self._inp.geterror()}")
+            raise DatasetError(f"cannot read rows {r0}-{r1} of {self.path}: {self._inp.geterror()}; the file is "
+                               "damaged or truncated: copy it again from its source")
         return np.asarray(data).reshape(r1 - r0, self.width, -1)[:, c0:c1, 0]
 
     def read(self, window) -> np.ndarray:

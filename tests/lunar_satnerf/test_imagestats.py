@@ -56,3 +56,14 @@ def test_samples_and_central_rows_are_exact_slices(tmp_path):
     np.testing.assert_array_equal(imagestats.central_rows(rec, 23 * 6), want[17:23])
     np.testing.assert_array_equal(imagestats.central_rows(rec), want)
     np.testing.assert_array_equal(imagestats.central_rows(rec, 1), want[18:21])  # at least 3 rows
+
+
+def test_a_truncated_image_is_refused_naming_the_file(tmp_path):
+    from lunar_satnerf.errors import DatasetError
+
+    path = tmp_path / "x.tif"
+    write_image(path, np.random.default_rng(0).integers(0, 4000, (64, 64)).astype(np.uint16))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(DatasetError, match=r"x.tif.*damaged or truncated: copy it again"):
+        imagestats.scan_image(_record(path))

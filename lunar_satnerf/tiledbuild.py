@@ -136,18 +136,19 @@ def _tile_files(out: Path, done: dict, fname: str) -> dict:
     return paths if all(p.is_file() for p in paths.values()) else {}
 
 
-def _write_hillshade(path: Path, stack, grid, tags: dict) -> None:
-    """The mosaic DEM's hillshade, block by block of rows, each with a row of the mosaic above
-    and below (the slope stencil's reach), so the blocks join as one hillshade of the whole."""
-    from dem import DEM, RasterWriter, hillshade
+def _write_hillshade(path: Path, dem_path: Path, grid, tags: dict) -> None:
+    """The hillshade of the mosaic DEM as written (``dem_path``), block by block of rows, each
+    read with a row above and below (the slope stencil's reach), so the blocks join as one
+    hillshade of the whole."""
+    from dem import DEM, RasterWriter, hillshade, read_raster
 
     rows = MOSAIC_BLOCK_ROWS
     with RasterWriter(path, grid, kind="hillshade", units="1", tags=tags) as w:
         for r0 in range(0, grid.height, rows):
             r1 = min(grid.height, r0 + rows)
             a, b = max(0, r0 - 1), min(grid.height, r1 + 1)
-            sub = grid.subgrid((a, 0, b - a, grid.width))
-            shade = hillshade(DEM(stack.rows(a, b), sub))
+            heights, sub, _ = read_raster(dem_path, window=(a, 0, b - a, grid.width))
+            shade = hillshade(DEM(heights, sub))
             w.write(np.asarray(shade[r0 - a:r1 - a], dtype=np.float32), row_off=r0)
 
 
@@ -173,11 +174,10 @@ def _mosaic(out: Path, stage: Path, done: dict, grid, gsd: float, tags: dict) ->
         stack = TileStack(grid, files, offsets if product == "dem" else None)
         if product == "dem":
             write_heights(stage / fname, stack, grid, tags=tags)
-            dem_stack = stack
         else:
             write_raster(stage / fname, stack, grid, kind=product, units=units, tags=tags)
         written[product] = fname
-    _write_hillshade(stage / PRODUCTS["hillshade"][0], dem_stack, grid, tags)
+    _write_hillshade(stage / PRODUCTS["hillshade"][0], stage / written["dem"], grid, tags)
     written["hillshade"] = PRODUCTS["hillshade"][0]
     return written, {"seams": seams, "seams_unaligned": raw, "tile_offsets_m": offsets}
 

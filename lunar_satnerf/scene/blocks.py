@@ -82,13 +82,6 @@ def preview_step(width: int, height: int) -> int:
     return max(1, math.ceil(max(width, height) / PREVIEW_SIDE))
 
 
-def _timed(scene, effect: str, fn, *args):
-    t0 = time.perf_counter()
-    out = fn(*args)
-    scene.add_time(effect, time.perf_counter() - t0)
-    return out
-
-
 def _blurred_block(renderer: ViewRenderer, r0: int, r1: int, sigma) -> tuple[np.ndarray, RenderResult]:
     """Rows ``r0 .. r1 - 1``: the (blurred, where ``sigma``) I/F and the render's masks."""
     if sigma is None:
@@ -97,7 +90,7 @@ def _blurred_block(renderer: ViewRenderer, r0: int, r1: int, sigma) -> tuple[np.
     halo = psf_halo(sigma)
     a, b = max(0, r0 - halo), min(renderer.camera.height, r1 + halo)
     res = renderer.rows(a, b)
-    img = _timed(renderer.scene, "psf_blur", _psf.apply_psf, res.i_over_f, sigma)
+    img = renderer.scene.timed("psf_blur", _psf.apply_psf, res.i_over_f, sigma)
     crop = slice(r0 - a, r1 - a)
     return img[crop], RenderResult(res.i_over_f[crop], res.shadow_mask[crop], res.hit[crop],
                                    res.visible_fraction[crop])
@@ -134,7 +127,7 @@ def write_view(spec, scene, view, image_path, mask_path, noise_rng, block_pixels
     noisy = spec.has("sensor_noise")
     exposure = scale = offset = None
     if noisy and len(blocks) > 1:
-        exposure = _timed(scene, "sensor_noise", _sampled_exposure, spec, view, renderer, sigma, block_pixels)
+        exposure = scene.timed("sensor_noise", _sampled_exposure, spec, view, renderer, sigma, block_pixels)
     step = preview_step(w, h)
     previews = []
     with ImageWriter(image_path, w, h, np.uint16 if noisy else np.float32, datetime=view.time_iso) as out, \

@@ -51,6 +51,13 @@ class SceneModel:
     def add_time(self, effect: str, seconds: float) -> None:
         self.timings[effect] = self.timings.get(effect, 0.0) + float(seconds)
 
+    def timed(self, effect: str, fn, *args):
+        """``fn(*args)``, its wall time added to the timing of ``effect``."""
+        t0 = time.perf_counter()
+        out = fn(*args)
+        self.add_time(effect, time.perf_counter() - t0)
+        return out
+
     @property
     def normal_albedo(self) -> float:
         """``R(1, 1, 0)`` of the model: the response to diffuse light (1 except Hapke)."""

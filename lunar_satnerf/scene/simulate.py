@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -302,14 +301,6 @@ def _simulate_into(spec: SceneSpec, root: Path) -> None:
     write_manifest(root, _manifest(built, entries, truth, altimetry, relief))
 
 
-def _timed(scene, effect: str, fn, *args):
-    """``fn(*args)``, its wall time added to ``scene``'s timing of ``effect``."""
-    t0 = time.perf_counter()
-    out = fn(*args)
-    scene.add_time(effect, time.perf_counter() - t0)
-    return out
-
-
 def make_cameras(built: BuiltScene) -> None:
     """Each view's Sun, its rendering camera (``v.camera``) and delivered camera (``v.delivered``)."""
     spec, frame, hf, scene = built.spec, built.frame, built.hf, built.scene
@@ -325,11 +316,11 @@ def make_cameras(built: BuiltScene) -> None:
                 v.jitter = _sensors.jitter_terms(spec, v, _rng(seed, _JITTER, v.index))
                 return _sensors.build_camera(spec, frame, v, target_h, jitter=v.jitter)
 
-            camera = _timed(scene, "attitude_jitter", jittered)
+            camera = scene.timed("attitude_jitter", jittered)
         delivered = nominal
         if spec.has("pointing_bias"):
-            delivered = _timed(scene, "pointing_bias", _sensors.bias_camera, spec, nominal, v,
-                               _rng(seed, _BIAS, v.index))
+            delivered = scene.timed("pointing_bias", _sensors.bias_camera, spec, nominal, v,
+                                       _rng(seed, _BIAS, v.index))
         if spec.views.sensor == "rpc":
             delivered = _sensors.fit_rpc_camera(spec, delivered, frame, built.bounds, tuple(built.alt_range), v)
         v.camera, v.delivered = camera, delivered
@@ -395,7 +386,7 @@ def _write_truth(built: BuiltScene, root: Path, masks: list) -> tuple[dict, obje
     truth = {"dem": "truth/dem.tif", "albedo": "truth/albedo.tif", "points": "truth/points.ply",
              "shadow_masks": masks}
     if spec.has("cast_shadows"):
-        _timed(built.scene, "cast_shadows", _write_shadow_fraction, built, root, enu, tags)
+        built.scene.timed("cast_shadows", _write_shadow_fraction, built, root, enu, tags)
         truth["shadow_fraction"] = "truth/shadow_fraction.tif"
     truth["spec"] = spec_to_dict(spec)
     ew, nw = spec.extent_m

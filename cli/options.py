@@ -6,7 +6,8 @@ default, its ``choices`` the accepted values, its ``group`` the help section. By
 
 * ``bool``: a switch; ``--name`` sets a false-by-default field, the field's ``flag`` (e.g.
   ``--no-correlation``) clears a true-by-default one, whose help is then "do not" + its doc;
-* ``tuple``: a repeatable flag, collected in order;
+* ``tuple``: a repeatable flag, collected in order; where the field's default is not empty, the
+  flag left out keeps it and ``--name none`` clears it;
 * ``int``, ``float``, ``str`` (or ``type=`` for a ``None`` default): one value.
 
 :func:`options_from_args` builds the dataclass back from the parsed arguments (the dataclass
@@ -28,7 +29,10 @@ import dataclasses
 
 from cameras.options import field_kind, flag_name
 
-__all__ = ["add_options", "options_from_args"]
+__all__ = ["add_options", "options_from_args", "NONE"]
+
+#: the value that, given alone, sets a tuple field whose default is not empty to the empty tuple
+NONE = "none"
 
 
 def add_options(parser: argparse.ArgumentParser, cls, *, skip=()) -> None:
@@ -53,7 +57,11 @@ def options_from_args(args: argparse.Namespace, cls, **extra):
     for f in dataclasses.fields(cls):
         if hasattr(args, f.name) and "doc" in f.metadata:
             value = getattr(args, f.name)
-            kwargs[f.name] = tuple(value) if field_kind(f) is tuple else value
+            if field_kind(f) is tuple:
+                if value is None:  # not given: the field's own (non-empty) default
+                    continue
+                value = () if list(value) == [NONE] else tuple(value)
+            kwargs[f.name] = value
     kwargs.update(extra)
     return cls(**kwargs)
 
@@ -67,7 +75,12 @@ def _argument(f: dataclasses.Field) -> dict:
         return {"action": "store_false" if default else "store_true", "default": default,
                 "help": f"do not {doc}" if default else doc}
     if kind is tuple:
-        return {"action": "append", "default": [], "metavar": f.metadata.get("metavar"), "help": doc}
+        if not default:
+            return {"action": "append", "default": [], "metavar": f.metadata.get("metavar"), "help": doc}
+        # argparse appends to a non-empty default list, so the flag starts unset (None: the
+        # field's default) and "none" given alone asks for the empty tuple
+        return {"action": "append", "default": None, "metavar": f.metadata.get("metavar"),
+                "help": f"{doc} (default {' '.join(map(str, default))}; '{NONE}' for none)"}
     out = {"type": kind, "default": default, "metavar": f.metadata.get("metavar")}
     choices = f.metadata.get("choices")
     if choices is not None:

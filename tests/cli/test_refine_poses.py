@@ -77,3 +77,19 @@ def test_build_refine_poses_trains_on_the_refined_dataset(tiny_ds, tmp_path, cap
     assert Path(report["refine_poses"]["dataset"]).resolve() == ref.resolve()
     assert "refine_poses" in report["timings"]
     assert len(report["refine_poses"]["images"]) == len(load_dataset(tiny_ds).images)
+
+
+@pytest.mark.parametrize("given, anchors", [([], ("lola",)), (["--anchors", "none"], ()),
+                                            (["--anchors", "tiepoints"], ("tiepoints",)),
+                                            (["--anchors", "lola", "--anchors", "tiepoints"], ("lola", "tiepoints"))])
+def test_refine_poses_flags_keep_the_library_defaults(given, anchors):
+    # a tuple option's flag once defaulted to the empty list: the CLI refined without the LOLA
+    # anchors RefineOptions() uses, so `refine-poses` and `build --refine-poses` disagreed
+    from cli.main import build_parser
+    from cli.options import options_from_args
+    from lunar_satnerf.pointing import PoseOptions
+    from lunar_satnerf.refine import RefineOptions
+
+    args = build_parser().parse_args(["refine-poses", "ds", "--out", "o", *given])
+    assert options_from_args(args, RefineOptions) == RefineOptions(anchors=anchors)
+    assert options_from_args(args, PoseOptions) == PoseOptions()

@@ -174,6 +174,14 @@ class DensityOptions:
     shadow_samples: int = _f(16, "samples on each ray toward the Sun (geometric sun visibility)", ge=2)
     shadow_offset_gsd: float = _f(2.0, "where a shadow ray starts: this many GSDs from the surface point toward "
                                        "the Sun (a soft surface would otherwise shadow itself)", ge=0)
+    shadow_clearance_gsd: float = _f(0.5, "least height (GSDs) above the surface point a shadow ray starts at: "
+                                          "where the offset toward a low Sun rises less, the start is lifted "
+                                          "straight up by the rest (at 1 deg elevation a ray from 2 GSDs along "
+                                          "the Sun rises 0.03 GSD, inside any soft surface)", ge=0)
+    shadow_haze_per_gsd: float = _f(2.0, "optical depth per GSD of path that does not shadow: the density below "
+                                         "it (the haze a soft field leaves above its surface, which a ray grazing "
+                                         "under a low Sun crosses for ~100 GSDs) is left out of the sun "
+                                         "visibility; opaque terrain (>> 1 per GSD) still casts its shadow", ge=0)
     ambient: bool = _f(True, "ambient term a(sun) (light scattered by the terrain) in shadows")
     solar_weight: float = _f(0.05, "weight of the solar-correction loss (satnerf; 0 turns it off)")
     solar_fraction: float = _f(0.25, "share of the batch whose surface points cast a solar-correction ray")

@@ -346,13 +346,20 @@ class DensityField(FieldModel):
                           generator: torch.Generator | None = None) -> torch.Tensor:
         """Geometric sun visibility ``(R,)`` of points ``x`` ``(R, 3)``: ``exp(-int sigma)`` of the
         density along the ray toward the Sun, from ``shadow_offset_gsd`` GSDs off the point (a
-        soft surface would otherwise shadow itself) to where the ray leaves the scene box, with
+        soft surface would otherwise shadow itself), lifted to at least ``shadow_clearance_gsd``
+        GSDs above it (under a Sun 1 deg high the offset alone rises 0.03 GSD, and a ray through
+        a soft surface for ~100 GSDs saw no Sun anywhere) to where the ray leaves the scene box, with
         ``shadow_samples`` (jittered) samples. Its gradient reaches the density of the occluders:
         cast shadows shape the geometry. (Starting one GSD straight above the point instead: MAE
         3.9 m, NMAD 1.8 m on ``large`` after 564 steps, where this start had 1.7 m / 1.1 m after 504.)"""
         opts = self.config.options
         n = int(opts.shadow_samples)
-        start = float(opts.shadow_offset_gsd) * float(self.scene.gsd_m or 0.0) / self.scene.normalization.scale
+        gsd = float(self.scene.gsd_m or 0.0) / self.scene.normalization.scale
+        start = float(opts.shadow_offset_gsd) * gsd
+        # a low Sun's ray rises start * sin(elevation) over the offset: lift the start straight up
+        # by what it lacks of the clearance (nothing at the presets' 25-55 deg suns)
+        lift = (float(opts.shadow_clearance_gsd) * gsd - start * sun[:, 2]).clamp_min(0.0)
+        x = torch.cat([x[:, :2], x[:, 2:] + lift[:, None]], dim=-1)
         lo, hi = (torch.as_tensor(v, dtype=x.dtype, device=x.device) for v in self.scene.box)
         safe = torch.where(sun.abs() < 1e-9, torch.full_like(sun, 1e-9), sun)
         t_exit = torch.where(safe > 0, (hi - x) / safe, (lo - x) / safe).amin(-1).clamp_min(start + 1e-6)
@@ -365,6 +372,9 @@ class DensityField(FieldModel):
         t = edges[:, :-1] + u * (edges[:, 1:] - edges[:, :-1])
         pts = (x[:, None, :] + t[..., None] * sun[:, None, :]).reshape(-1, 3)
         sigma = self.density(pts).reshape(t.shape)
+        haze = float(opts.shadow_haze_per_gsd) / gsd if gsd > 0 else 0.0
+        if haze > 0:
+            sigma = (sigma - haze).clamp_min(0.0)
         return torch.exp(-(sigma * (edges[:, 1:] - edges[:, :-1])).sum(-1))
 
     def surface_point(self, comp, rays) -> torch.Tensor:

@@ -241,6 +241,42 @@ def test_geometric_sun_visibility_is_the_transmittance_toward_the_sun(tiny):
     assert asked.visibility_mode == "geometric"
 
 
+def test_a_sun_1_deg_high_sees_past_a_soft_surface_haze_but_not_past_a_hill(tiny):
+    """Under a grazing Sun the shadow ray runs ~100 GSDs just above the surface: the faint density
+    a soft field leaves there once darkened every lit point (polar: visibility 0.013 on lit
+    ground, its light taken over by an ambient term 0.41); the clearance and the haze floor let
+    the Sun through while a hill 5 GSDs high still casts its shadow."""
+    scene = _scene()
+    scene.gsd_m = 1.0
+    g = scene.gsd_m / scene.normalization.scale  # one GSD, normalised units
+
+    def terrain(x):  # opaque below the surface (a hill 5 GSDs high at 0.3 < x < 0.5), haze above
+        top = torch.where((x[:, 0] > 0.3) & (x[:, 0] < 0.5), torch.full_like(x[:, 0], 5 * g), torch.zeros_like(x[:, 0]))
+        return torch.where(x[:, 2] < top, torch.full_like(top, 20.0 / g), 0.5 / g * torch.exp(-(x[:, 2] - top) / g))
+
+    elev = math.radians(1.0)
+    sun = torch.tensor([[math.cos(elev), 0.0, math.sin(elev)]]).expand(2, 3)
+    pts = torch.tensor([[-0.5, 0.0, 0.0], [0.6, 0.0, 0.0]])  # behind the hill, past it
+    net = build_model(make_config("snerf", "draft", shadow_samples=64, **tiny), scene)
+    net.density = terrain
+    vis = net.sun_transmittance(pts, sun)
+    assert float(vis[0]) < 1e-3 and float(vis[1]) > 0.95
+    bare = build_model(make_config("snerf", "draft", shadow_samples=64, shadow_clearance_gsd=0.0,
+                                   shadow_haze_per_gsd=0.0, **tiny), scene)
+    bare.density = terrain
+    assert float(bare.sun_transmittance(pts, sun)[1]) < 0.01  # the haze alone put it in shadow
+    # a Sun 40 deg high: the offset already rises above the clearance, the start is unchanged
+    high = torch.nn.functional.normalize(torch.tensor([[1.0, 0.0, math.tan(math.radians(40.0))]]), dim=-1)
+    start = net.config.options.shadow_offset_gsd * g
+    seen = []
+    net.density = lambda x: seen.append(x.detach().clone()) or torch.zeros_like(x[:, 0])
+    net.sun_transmittance(pts[:1], high)
+    first = seen[0].reshape(1, -1, 3)[0, 0]
+    lo = pts[0] + start * high[0]
+    assert float((first - lo) @ high[0]) >= 0 and abs(float(first[1])) < 1e-7
+    assert float(torch.linalg.norm(torch.linalg.cross(first - pts[0], high[0]))) < 1e-6  # on the sun ray
+
+
 def test_satnerf_weighs_by_its_uncertainty_only_after_beta_start(tiny):
 
     target = torch.tensor([0.3, 0.2])

@@ -28,7 +28,9 @@ MAE and NMAD against the truth for builds on the true cameras, the biased ones a
 correction. Scenes (``REFINE_SCENES``): ``large`` and ``polar`` at 8 views of 128 px with the
 presets' spread of Sun azimuths (where tie points fail) and a pointing bias of 2, 5 and 10 px
 (attitude error per axis, RMS, in IFOVs; no position error), ``large`` with one Sun for every
-view (where tie points work), and the two done-when scenes of the issue: ``lunar-dem simulate
+view (where tie points work), ``large-dw-exact-lola`` (the large done-when scene with exact LOLA
+track geolocation: the absolute-pointing floor LOLA's 10 m track errors set), and the two
+done-when scenes of the issue: ``lunar-dem simulate
 --preset large --views 8 --size 128 --seed 3 --effects cast_shadows,pointing_bias`` and the same
 for ``polar`` (its effects plus ``pointing_bias``; the simulator's default bias, 3 px attitude
 and 2 GSD position). Every build is :func:`lunar_satnerf.pipeline.build` with the same model,
@@ -88,6 +90,10 @@ def _biased(preset: str, effects: str, px: float, **more) -> dict:
 REFINE_SCENES = {
     "large-dw": {"preset": "large", "bias_px": None, "overrides": {**_BASE, "effects": _LARGE_FX}},
     "polar-dw": {"preset": "polar", "bias_px": None, "overrides": {**_BASE, "effects": _POLAR_FX}},
+    # the large done-when scene with LOLA's track geolocation error (10 m per axis) set to 0: what
+    # the shots' own horizontal error costs the absolute pointing (4 tracks cross the scene)
+    "large-dw-exact-lola": {"preset": "large", "bias_px": None,
+                            "overrides": {**_BASE, "effects": _LARGE_FX, "altimetry__geolocation_m": 0.0}},
     **{f"large-{b}px": _biased("large", _LARGE_FX, b) for b in (2, 5, 10)},
     **{f"polar-{b}px": _biased("polar", _POLAR_FX, b) for b in (2, 5, 10)},
     "large-1sun-5px": _biased("large", _LARGE_FX, 5, views__sun__azimuth_deg=(135.0, 135.0),

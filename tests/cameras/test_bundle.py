@@ -97,10 +97,16 @@ def _check_history(res):
 
 
 def test_rejected_steps_are_counted_and_recorded():
-    b = make_block(n_cams=3, n_pts=40, seed=5)
-    res = bundle_adjust(b["cams"], b["ci"], b["pi"], b["pix"], fixed=[0], heights=heights_of(b["pts"], sigma=2.0))
-    assert res.converged, res.message
-    assert _check_history(res) >= 1  # this block has a step the gain ratio refuses
+    # whether a given block's path has a step the gain ratio refuses depends on the last bits of
+    # the platform's linear algebra (seed 5 has one on one machine and none on another): every
+    # block's history must be consistent, and some of these blocks must have a refused step
+    rejected = 0
+    for seed in range(5, 13):
+        b = make_block(n_cams=3, n_pts=40, seed=seed)
+        res = bundle_adjust(b["cams"], b["ci"], b["pi"], b["pix"], fixed=[0], heights=heights_of(b["pts"], sigma=2.0))
+        assert res.converged, res.message
+        rejected += _check_history(res)
+    assert rejected >= 1
 
 
 def test_block_converges_to_the_noise_and_recovers_the_cameras():

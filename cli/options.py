@@ -29,6 +29,8 @@ import dataclasses
 
 from cameras.options import field_kind, flag_name
 
+from .common import UsageError
+
 __all__ = ["add_options", "options_from_args", "NONE"]
 
 #: the value that, given alone, sets a tuple field whose default is not empty to the empty tuple
@@ -60,6 +62,9 @@ def options_from_args(args: argparse.Namespace, cls, **extra):
             if field_kind(f) is tuple:
                 if value is None:  # not given: the field's own (non-empty) default
                     continue
+                if NONE in value and len(value) > 1:
+                    raise UsageError(f"{flag_name(f)} {NONE} clears the list and goes alone; drop it, or drop "
+                                     f"the other {flag_name(f)} values")
                 value = () if list(value) == [NONE] else tuple(value)
             kwargs[f.name] = value
     kwargs.update(extra)

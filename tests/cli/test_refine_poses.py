@@ -93,3 +93,9 @@ def test_refine_poses_flags_keep_the_library_defaults(given, anchors):
     args = build_parser().parse_args(["refine-poses", "ds", "--out", "o", *given])
     assert options_from_args(args, RefineOptions) == RefineOptions(anchors=anchors)
     assert options_from_args(args, PoseOptions) == PoseOptions()
+
+
+def test_refine_poses_none_goes_alone(capsys):
+    assert main(["refine-poses", "ds", "--out", "o", "--anchors", "none", "--anchors", "lola"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--anchors none clears the list and goes alone" in err

@@ -349,7 +349,8 @@ class DensityField(FieldModel):
         soft surface would otherwise shadow itself), lifted to at least ``shadow_clearance_gsd``
         GSDs above it (under a Sun 1 deg high the offset alone rises 0.03 GSD, and a ray through
         a soft surface for ~100 GSDs saw no Sun anywhere) to where the ray leaves the scene box, with
-        ``shadow_samples`` (jittered) samples. Its gradient reaches the density of the occluders:
+        ``shadow_samples`` (jittered) samples; density below ``shadow_haze_per_gsd`` per GSD (that
+        haze) is left out, so only near-opaque terrain casts a shadow. Its gradient reaches the density of the occluders:
         cast shadows shape the geometry. (Starting one GSD straight above the point instead: MAE
         3.9 m, NMAD 1.8 m on ``large`` after 564 steps, where this start had 1.7 m / 1.1 m after 504.)"""
         opts = self.config.options

@@ -141,6 +141,11 @@ class SurfaceOptions:
                                            "fewer than two training views reach the ground", ge=0)
     slope_weight: float = _f(0.0, "weight of the membrane (slope) prior: ground no image informs continues level "
                                   "rather than along its boundary's tilt", ge=0)
+    sparse_view_slope: float = _f(3.0, "weight of the membrane (slope) prior on ground that fewer training views "
+                                       "reach than the best-seen ground, times the share of those views it misses "
+                                       "(1 - n / n_max): at a grazing Sun an image constrains one slope component "
+                                       "and no parallax, so such ground drifts with the shadows it casts elsewhere "
+                                       "(0: off)", ge=0)
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)", ge=0)
     albedo_headroom: float = _f(4.0, "upper bound of the albedo as a multiple of the initial albedo (at least 1)",
                                 gt=1)
@@ -351,6 +356,26 @@ class SurfaceField(FieldModel):
         k = self.opts.sparse_view_smoothing
         one = torch.ones(xy.shape[:-1], dtype=xy.dtype, device=xy.device)
         return one if k <= 0 else torch.where(self.view_count(xy) < 2, one * (1.0 + k), one)
+
+    def slope_prior_weight(self, xy: torch.Tensor) -> torch.Tensor:
+        """Weight ``(P,)`` of the membrane (slope) prior at ``xy (P, 2)``: ``slope_weight +
+        sparse_view_slope (1 - n / n_max)`` with ``n`` the training views reaching the ground
+        (:meth:`view_count`) and ``n_max`` the most that reach any of it.
+
+        Measured on issue 15's polar scene (8 views of 256 px, Sun 0.7-1.5 deg, 240 s): without
+        the sparse-view term the ground that 1-6 of the 7 training views reach sank 13-39 m
+        below the truth (lit-cell MAE 40 m, DEM MAE 22 m); with it (3.0) lit MAE 1.7 m, DEM MAE
+        2.3 m, and the permanently shadowed floor (reached by every view: no prior) 6.7 m.
+        """
+        n = self.view_count(xy).to(xy.dtype)
+        n_max = max(float(self.reach.max()), 1.0)
+        return self.opts.slope_weight + self.opts.sparse_view_slope * torch.clamp(1.0 - n / n_max, min=0.0)
+
+    @property
+    def has_slope_prior(self) -> bool:
+        """Whether the membrane prior acts anywhere (a uniform weight, or ground fewer views reach)."""
+        return self.opts.slope_weight > 0 or (self.opts.sparse_view_slope > 0
+                                              and int(self.reach.min()) < int(self.reach.max()))
 
     def albedo_at(self, xy: torch.Tensor) -> torch.Tensor:
         """Albedo ``(P,)`` (normalised intensity units) at lateral points ``xy (P, 2)``."""
@@ -583,7 +608,8 @@ class SurfaceField(FieldModel):
             fam = self.photometric_function()
             z = (self.photometry_theta - torch.tensor(fam.prior_mean)) / torch.tensor(fam.prior_sigma)
             out["photometry_prior"] = self.opts.photometry_prior_weight * (z * z).sum()
-        if self.opts.curvature_weight > 0 or self.opts.slope_weight > 0:
+        slope_prior = self.has_slope_prior
+        if self.opts.curvature_weight > 0 or slope_prior:
             g = ctx.generator
             xy = torch.rand(1024, 2, generator=g, device=self.height.h0.device)
             x0, x1, y0, y1 = self.bounds
@@ -593,8 +619,8 @@ class SurfaceField(FieldModel):
                 # second derivatives times the GSD: the change of slope across one ground sample
                 bend = ((hs.hxx ** 2 + 2 * hs.hxy ** 2 + hs.hyy ** 2) * self.prior_weight(xy)).mean()
                 out["curvature"] = self.opts.curvature_weight * bend * self._gsd_u ** 2
-            if self.opts.slope_weight > 0:
-                out["slope"] = self.opts.slope_weight * (hs.hx ** 2 + hs.hy ** 2).mean()
+            if slope_prior:
+                out["slope"] = ((hs.hx ** 2 + hs.hy ** 2) * self.slope_prior_weight(xy)).mean()
         return out
 
     def param_groups(self, lr: float, grid_lr_scale: float) -> list[dict]:
@@ -732,11 +758,14 @@ class SurfaceField(FieldModel):
         knots = (ny - 2) * (nx - 2)
         yy, xx = torch.meshgrid(torch.linspace(y0, y1, ny - 2, dtype=torch.float64),
                                 torch.linspace(x0, x1, nx - 2, dtype=torch.float64), indexing="ij")
-        pw = self.prior_weight(torch.stack([xx, yy], -1).reshape(-1, 2)).double().numpy()
+        kxy = torch.stack([xx, yy], -1).reshape(-1, 2)
+        pw = self.prior_weight(kxy).double().numpy()
         curv = sp.diags(np.sqrt(np.tile(pw, 3))) @ curvature_operator(ny, nx, dx, dy)  # as trained, per knot
+        sw = self.slope_prior_weight(kxy).double().numpy()
+        slope = sp.diags(np.sqrt(np.tile(sw, 2))) @ slope_operator(ny, nx, dx, dy)
         terms = [(curv, n_all * self.opts.curvature_weight * self._gsd_u ** 2 /
                   (sigma_i2 * knots)),
-                 (slope_operator(ny, nx, dx, dy), n_all * self.opts.slope_weight / (sigma_i2 * knots))]
+                 (slope, n_all / (sigma_i2 * knots))]
         weights = {"lola": self.opts.lola_weight, "tiepoints": self.opts.tiepoint_weight,
                    "control": self.opts.control_weight}
         for anc in self.anchors:

@@ -368,6 +368,52 @@ def test_lit_error_does_not_grow_with_training_on_a_small_polar_scene(tmp_path):
     assert lit["end"] <= 1.1 * lit["quarter"], lit
 
 
+def test_ground_few_views_reach_stays_near_the_truth_under_a_grazing_sun(tmp_path):
+    """Hard case (issue 15): at a polar Sun of ~1 deg, ground that only some of the training
+    views reach has one slope component per image and no parallax; without the sparse-view
+    membrane prior it drifts with the shadows it casts on the rest (measured at 256 px: 13-39 m
+    low). On a tiny polar scene its MAE must be under 0.6 x the MAE with the prior off, on two
+    seeds (here 2.9 / 2.6 m off and 1.2 / 1.1 m on)."""
+    from lunar_satnerf.scene import simulate
+    from lunar_satnerf.scoring import TruthScorer
+
+    root = simulate("polar", tmp_path / "polar", views=4, size=40, seed=5)
+    ds = load_dataset(root)
+    scorer = TruthScorer(ds)
+    for seed in (0, 1):
+        mae = {}
+        for w in (0.0, 3.0):
+            f = train_field(root, model="surface", iters=160, progress=False, seed=seed, sparse_view_slope=w, **FAST)
+            dem = f.extract_dem()
+            err = scorer.errors(dem)
+            seen = scorer.views_seeing(dem.grid, ds.split_indices("train"))
+            ok = np.isfinite(err)
+            sparse = ok & (seen > 0) & (seen < seen[ok].max())
+            assert sparse.sum() >= 30
+            mae[w] = float(np.mean(np.abs(err[sparse])))
+        assert mae[3.0] < 0.6 * mae[0.0], (seed, mae)
+
+
+def test_the_sparse_view_slope_prior_weighs_ground_by_the_share_of_views_it_misses(tmp_path):
+    """``slope_prior_weight = slope_weight + sparse_view_slope (1 - n / n_max)``: 0 where every
+    view reaches (n = n_max), the full weight where none does; without sparse ground (every node
+    reached alike) only the uniform weight is left."""
+    root = make_dataset(tmp_path / "ds", size=24, views=2)
+    f = train_field(root, model="surface", iters=2, progress=False, anchors=(), slope_weight=0.5,
+                    sparse_view_slope=2.0, **FAST)
+    m = f.model
+    m.reach = torch.tensor([[4, 3], [1, 0]], dtype=torch.uint8)
+    m.reach_box = torch.tensor([-1.0, 1.0, -1.0, 1.0], dtype=torch.float64)
+    xy = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]], dtype=torch.float64)
+    assert m.view_count(xy).tolist() == [4, 3, 1, 0]
+    w = m.slope_prior_weight(xy)
+    assert torch.allclose(w, torch.tensor([0.5, 0.5 + 2.0 * 0.25, 0.5 + 2.0 * 0.75, 2.5], dtype=torch.float64),
+                          atol=1e-12)
+    assert m.has_slope_prior
+    m.reach = torch.full((2, 2), 4, dtype=torch.uint8)
+    assert torch.allclose(m.slope_prior_weight(xy), torch.full((4,), 0.5, dtype=torch.float64))
+
+
 def test_per_track_lola_offsets_take_up_each_tracks_radial_error(tmp_path):
     """Four LOLA tracks, each 1-1.5 m off (mean 0, like orbits after crossover adjustment):
     the learned offsets follow the tracks' errors (correlation > 0.7 with the negated errors)

@@ -4,9 +4,8 @@ For each scene (the simulator's ``large`` and ``polar`` presets, and ``polar`` w
 illumination) it trains, in the same run and on the same machine:
 
 * ``surface`` with its default anchors (tie points + LOLA), and without anchors (``anchors=()``);
-* the field issue's density model(s) (``--density``: configurations of
-  ``benchmarks/bench_field.py``; default ``fast``, S-NeRF on the planar grid with lunar-Lambert
-  shading from the density gradient's normal, the physically shaded option);
+* the field issue's density / distance model(s) with their defaults (``--density``: names of
+  ``benchmarks/bench_field.py``'s ``MODELS``; default ``snerf``);
 
 and records after 30, 60, 120 and 300 s of training (callbacks are not timed) the DEM's error
 against the truth DEM on the field's default grid (``TrainedField.extract_dem()``, inside the
@@ -253,10 +252,9 @@ def write_markdown(all_results: dict, args, gsd: dict, path: Path, extras: dict)
              "about 0.2-0.4 GSD. On `polar`, `shadowed floor` are the cells in shadow in every view and `lit` "
              "the cells lit in every view (`truth/shadow_fraction.tif`). `surface` is the height "
              "field with explicit lunar illumination (default anchors: tie points + LOLA); `surface, no "
-             "anchors` turns anchoring off; the density model(s) are configurations of "
-             "`benchmarks/bench_field.py`: "
-             + "; ".join(f"`{k}` = `{v[0]}` with `{json.dumps(v[1], default=str)}`" for k, v in extras["density"].items())
-             + ".", ""]
+             "anchors` turns anchoring off; the density / distance model(s) run with their defaults "
+             "(`benchmarks/bench_field.py` measures them in full): "
+             + ", ".join(f"`{k}`" for k in extras["density"]) + ".", ""]
     for scene, per_model in all_results.items():
         g = gsd[scene]
         lines += [f"## {scene} (GSD {g:.2f} m)", "",
@@ -296,9 +294,9 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", default="large,polar,polar-nosec")
     p.add_argument("--seconds", default="30,60,120,300", help="checkpoints, training seconds")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--density", default="fast",
-                   help="density configurations of benchmarks/bench_field.py to run beside it (comma-separated "
-                        "names of its CONFIGS; default: 'fast', S-NeRF on the planar grid with lunar-Lambert shading)")
+    p.add_argument("--density", default="snerf",
+                   help="density and distance models to run beside it with their defaults (comma-separated "
+                        "names of benchmarks/bench_field.py's MODELS; default: snerf)")
     p.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
     p.add_argument("--cache", default=str(ROOT / "bench_out" / "surface"), help="simulated scenes and raw results")
     p.add_argument("--out", default=str(DOCS / "surface.md"))
@@ -312,15 +310,14 @@ def main(argv=None) -> int:
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from bench_field import CONFIGS as DENSITY_CONFIGS
+    from bench_field import MODELS as DENSITY_MODELS
 
     configs = [("surface", "surface", None, {}), ("surface, no anchors", "surface", (), {})]
     for name in filter(None, args.density.split(",")):
-        if name not in DENSITY_CONFIGS:
-            p.error(f"unknown density configuration {name!r}; choose from {sorted(DENSITY_CONFIGS)}")
-        model, over = DENSITY_CONFIGS[name]
-        configs.append((f"{name} (density: {model})", model, None, dict(over)))
-    extras_density = {name: DENSITY_CONFIGS[name] for name in filter(None, args.density.split(","))}
+        if name not in DENSITY_MODELS:
+            p.error(f"unknown density model {name!r}; choose from {', '.join(DENSITY_MODELS)}")
+        configs.append((f"{name} (density, defaults)", name, None, {}))
+    extras_density = {name: (name, {}) for name in filter(None, args.density.split(","))}
     extras = {"load": os.getloadavg()[0], "density": extras_density}
     all_results, gsd = {}, {}
     polar_field = None
@@ -331,9 +328,9 @@ def main(argv=None) -> int:
             all_results[scene] = per_model
             gsd[scene] = load_dataset(simulate_scene(scene, cache)).gsd_m
             for label in per_model:
-                if " (density: " in label:
-                    name = label.split(" (density: ")[0]
-                    extras_density.setdefault(name, DENSITY_CONFIGS[name])
+                if " (density" in label:
+                    name = label.split(" (density")[0]
+                    extras_density.setdefault(name, (name, {}))
     for scene in args.scenes.split(","):
         ds_dir = simulate_scene(scene, cache)
         gsd[scene] = load_dataset(ds_dir).gsd_m

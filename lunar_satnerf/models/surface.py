@@ -82,6 +82,11 @@ __all__ = ["SurfaceOptions", "SurfaceField", "build_surface", "ANCHOR_NAMES"]
 
 
 
+def _increasing(v) -> str | None:
+    """``None`` for a pair ``(a, b)`` with ``a < b``, else what it must be."""
+    return None if float(v[0]) < float(v[1]) else "two angles, the first below the second"
+
+
 @dataclass(frozen=True)
 class SurfaceOptions:
     """Options of the ``surface`` model (``config.options``)."""
@@ -143,9 +148,14 @@ class SurfaceOptions:
                                   "rather than along its boundary's tilt", ge=0)
     sparse_view_slope: float = _f(3.0, "weight of the membrane (slope) prior on ground that fewer training views "
                                        "reach than the best-seen ground, times the share of those views it misses "
-                                       "(1 - n / n_max): at a grazing Sun an image constrains one slope component "
-                                       "and no parallax, so such ground drifts with the shadows it casts elsewhere "
-                                       "(0: off)", ge=0)
+                                       "(1 - n / n_max), under a grazing Sun (see sparse_view_sun_deg): such ground "
+                                       "drifts with the long shadows it casts elsewhere (0: off)", ge=0)
+    sparse_view_sun_deg: tuple[float, float] = _f((2.0, 5.0), "lowest training Sun elevations (deg) at and below "
+                                                             "which sparse_view_slope applies in full, and at and "
+                                                             "above which not at all (linear between): a shadow is "
+                                                             "1 / tan(e) times its caster's height, 29x at 2 deg, "
+                                                             "11x at 5 deg", ge=0, le=90, length=2,
+                                                 check=_increasing)
     anchor_gsd_floor: float = _f(0.25, "floor of an anchor's height sigma, in GSD (what the height field resolves)", ge=0)
     albedo_headroom: float = _f(4.0, "upper bound of the albedo as a multiple of the initial albedo (at least 1)",
                                 gt=1)
@@ -359,22 +369,34 @@ class SurfaceField(FieldModel):
 
     def slope_prior_weight(self, xy: torch.Tensor) -> torch.Tensor:
         """Weight ``(P,)`` of the membrane (slope) prior at ``xy (P, 2)``: ``slope_weight +
-        sparse_view_slope (1 - n / n_max)`` with ``n`` the training views reaching the ground
-        (:meth:`view_count`) and ``n_max`` the most that reach any of it.
+        k (1 - n / n_max)`` with ``n`` the training views reaching the ground (:meth:`view_count`),
+        ``n_max`` the most that reach any of it and ``k`` ``sparse_view_slope`` under a grazing Sun
+        (ramped off between the elevations of ``sparse_view_sun_deg``).
 
         Measured on issue 15's polar scene (8 views of 256 px, Sun 0.7-1.5 deg, 240 s): without
         the sparse-view term the ground that 1-6 of the 7 training views reach sank 13-39 m
         below the truth (lit-cell MAE 40 m, DEM MAE 22 m); with it (3.0) lit MAE 1.7 m, DEM MAE
-        2.3 m, and the permanently shadowed floor (reached by every view: no prior) 6.7 m.
+        2.3 m, and the permanently shadowed floor (reached by every view: no prior) 6.7 m. Under
+        a higher Sun it hurts: on the Mitsuba scene of Hadley Rille at 5-12 deg, where the ground
+        beyond the bounds that fewer views reach holds the rille's walls, the highest cast-shadow
+        cell went from 3.4 to 7.6 GSD too high (45 cells over 2 GSD, 14 without), hence the ramp.
         """
         n = self.view_count(xy).to(xy.dtype)
         n_max = max(float(self.reach.max()), 1.0)
-        return self.opts.slope_weight + self.opts.sparse_view_slope * torch.clamp(1.0 - n / n_max, min=0.0)
+        return self.opts.slope_weight + self._sparse_slope_weight() * torch.clamp(1.0 - n / n_max, min=0.0)
+
+    def _sparse_slope_weight(self) -> float:
+        """``sparse_view_slope`` ramped by the lowest training Sun's elevation between the two
+        angles of ``sparse_view_sun_deg`` (full at or below the first, none at or above the second)."""
+        lo, hi = (math.radians(float(a)) for a in self.opts.sparse_view_sun_deg)
+        e = self._min_sun_elevation
+        ramp = 1.0 if e <= lo else (0.0 if e >= hi else (hi - e) / (hi - lo))
+        return float(self.opts.sparse_view_slope) * ramp
 
     @property
     def has_slope_prior(self) -> bool:
         """Whether the membrane prior acts anywhere (a uniform weight, or ground fewer views reach)."""
-        return self.opts.slope_weight > 0 or (self.opts.sparse_view_slope > 0
+        return self.opts.slope_weight > 0 or (self._sparse_slope_weight() > 0
                                               and int(self.reach.min()) < int(self.reach.max()))
 
     def albedo_at(self, xy: torch.Tensor) -> torch.Tensor:

@@ -395,13 +395,15 @@ def test_ground_few_views_reach_stays_near_the_truth_under_a_grazing_sun(tmp_pat
 
 
 def test_the_sparse_view_slope_prior_weighs_ground_by_the_share_of_views_it_misses(tmp_path):
-    """``slope_prior_weight = slope_weight + sparse_view_slope (1 - n / n_max)``: 0 where every
-    view reaches (n = n_max), the full weight where none does; without sparse ground (every node
-    reached alike) only the uniform weight is left."""
+    """``slope_prior_weight = slope_weight + k (1 - n / n_max)``: nothing extra where every view
+    reaches (n = n_max), the full ``k = sparse_view_slope`` where none does under a polar Sun,
+    ramped off between the two elevations of ``sparse_view_sun_deg``; without sparse ground
+    (every node reached alike) only the uniform weight is left."""
     root = make_dataset(tmp_path / "ds", size=24, views=2)
     f = train_field(root, model="surface", iters=2, progress=False, anchors=(), slope_weight=0.5,
-                    sparse_view_slope=2.0, **FAST)
+                    sparse_view_slope=2.0, sparse_view_sun_deg=(2.0, 5.0), **FAST)
     m = f.model
+    m._min_sun_elevation = math.radians(1.0)  # a polar Sun: the full weight
     m.reach = torch.tensor([[4, 3], [1, 0]], dtype=torch.uint8)
     m.reach_box = torch.tensor([-1.0, 1.0, -1.0, 1.0], dtype=torch.float64)
     xy = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0], [1.0, 1.0]], dtype=torch.float64)
@@ -410,7 +412,13 @@ def test_the_sparse_view_slope_prior_weighs_ground_by_the_share_of_views_it_miss
     assert torch.allclose(w, torch.tensor([0.5, 0.5 + 2.0 * 0.25, 0.5 + 2.0 * 0.75, 2.5], dtype=torch.float64),
                           atol=1e-12)
     assert m.has_slope_prior
+    # the ramp of sparse_view_sun_deg: half the weight at 3.5 deg, none from 5 deg
+    m._min_sun_elevation = math.radians(3.5)
+    assert m.slope_prior_weight(xy)[3].item() == pytest.approx(0.5 + 1.0, abs=1e-9)
+    m._min_sun_elevation = math.radians(5.0)
+    assert torch.allclose(m.slope_prior_weight(xy), torch.full((4,), 0.5, dtype=torch.float64))
     m.reach = torch.full((2, 2), 4, dtype=torch.uint8)
+    m._min_sun_elevation = math.radians(1.0)
     assert torch.allclose(m.slope_prior_weight(xy), torch.full((4,), 0.5, dtype=torch.float64))
 
 

@@ -286,7 +286,24 @@ def write_markdown(all_results: dict, args, gsd: dict, path: Path, extras: dict)
     lines += ["![DEM MAE against training time](surface_accuracy.png)", ""]
     if (path.parent / "surface_polar.png").exists():
         lines += ["![polar: error map, an input image, the shadow-free ortho](surface_polar.png)", ""]
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n" + _kept_blocks(path))
+
+
+#: a block another benchmark writes into surface.md (bench_psr.py), kept when this one rewrites it
+KEPT_BLOCKS = (("<!-- bench_psr: begin", "<!-- bench_psr: end -->"),)
+
+
+def _kept_blocks(path: Path) -> str:
+    """The generated blocks of other benchmarks in the current ``path`` (:data:`KEPT_BLOCKS`), to
+    append after this benchmark's tables (empty if there are none)."""
+    text = path.read_text() if path.is_file() else ""
+    out = []
+    for begin, end in KEPT_BLOCKS:
+        i = text.find(begin)
+        j = text.find(end, i + 1) if i >= 0 else -1
+        if i >= 0 and j >= 0:
+            out.append(text[i:j + len(end)])
+    return "".join("\n" + b + "\n" for b in out)
 
 
 def main(argv=None) -> int:

@@ -26,6 +26,12 @@ gain and offset (exposure). There is no sun-conditioned free shading head.
 noisiest image, capped): a long exposure, whose shadows hold the faint scattered light, counts
 accordingly; saturated pixels count only where the rendering is darker than they are.
 
+**Priors.** A thin-plate curvature prior everywhere, and under a grazing Sun (lowest training
+Sun below ``sparse_view_sun_deg``) a membrane prior on the ground that fewer training views
+reach than the best-seen ground, weighted by the share of views it misses
+(:meth:`SurfaceField.slope_prior_weight`): such ground has one slope component per image and no
+parallax, and its height sets shadows tens of times longer than itself on the rest.
+
 **Ambient choice: one bounce from the height field** (:mod:`lunar_satnerf.surface.ambient`),
 not a learned low-frequency field. On the airless Moon scattered light is sunlight reflected by
 nearby terrain; computing it from the model's own geometry, albedo and sun leaves it no free

@@ -34,7 +34,7 @@ from .errors import ConfigError
 
 __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
            "altimetry_precision", "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "holdout_tracks",
-           "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "TiePoints", "triangulated_tiepoints", "tiepoint_images",
+           "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "holdout_manifest", "TiePoints", "triangulated_tiepoints", "tiepoint_images",
            "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
 
 #: the anchors the models know, in their default order (``control``: the dataset's control
@@ -180,6 +180,24 @@ def holdout_tracks(dataset, every: int, seed: int) -> dict:
         if held:
             out[path] = held
     return out
+
+
+def holdout_manifest(dataset, every: int, seed: int) -> tuple[dict | None, dict]:
+    """``(manifest, tracks)``: the dataset's manifest (paths absolute,
+    :func:`lunar_satnerf.dataset.absolute_manifest`) with every ``every``-th LOLA track held out
+    from anchoring (``altimetry_holdout``, :func:`holdout_tracks`; docs/formats.md), and the
+    tracks held out (``{path: [tracks]}``); ``(None, {})`` where no track can be held out."""
+    from .dataset import absolute_manifest
+
+    held = holdout_tracks(dataset, every, seed)
+    if not held:
+        return None, {}
+    tracks = {str(p): t for p, t in held.items()}
+    m = absolute_manifest(dataset)
+    m["altimetry_holdout"] = {"every": int(every), "seed": int(seed), "tracks": tracks,
+                              "rule": "lunar_satnerf.anchors.holdout_tracks: every k-th track (ranked over the "
+                                      "files, in time order) from a seeded start"}
+    return m, tracks
 
 
 @dataclass

@@ -656,8 +656,8 @@ def _holdout_dataset(train_dir: Path, work: Path, opts: BuildOptions) -> tuple[P
     track can be held out (no altimetry, one track, ``lola_holdout`` below 2) ``train_dir`` is
     returned as it is, with the reason. On ``--resume`` the holdout of the first run is kept.
     """
-    from .anchors import holdout_tracks
-    from .dataset import absolute_manifest, write_manifest
+    from .anchors import holdout_manifest
+    from .dataset import write_manifest
 
     kept = _kept_holdout(train_dir, work) if opts.resume else None
     if kept is not None:          # --resume continues with the tracks the checkpoint was anchored without
@@ -666,17 +666,12 @@ def _holdout_dataset(train_dir: Path, work: Path, opts: BuildOptions) -> tuple[P
     info = {"every_kth_track": int(opts.lola_holdout), "seed": int(opts.seed)}
     if not ds.altimetry:
         return train_dir, {**info, "held_out_tracks": {}, "reason": "the dataset has no altimetry"}
-    held = holdout_tracks(ds, opts.lola_holdout, opts.seed)
-    tracks = {str(p): t for p, t in held.items()}
+    m, tracks = holdout_manifest(ds, opts.lola_holdout, opts.seed)
     info["held_out_tracks"] = tracks
-    if not held:
+    if m is None:
         why = ("--lola-holdout is off" if opts.lola_holdout < 2 else
                "the altimetry has fewer than two tracks with usable shots")
         return train_dir, {**info, "reason": f"{why}: the LOLA comparison uses the shots the build anchored on"}
-    m = absolute_manifest(ds)
-    m["altimetry_holdout"] = {"every": int(opts.lola_holdout), "seed": int(opts.seed), "tracks": tracks,
-                              "rule": "lunar_satnerf.anchors.holdout_tracks: every k-th track (ranked over the "
-                                      "files, in time order) from a seeded start"}
     ours = work.resolve() in Path(train_dir).resolve().parents      # a copy this build wrote
     folder = Path(train_dir) if ours else work / "checkpoints" / "training_dataset"
     folder.mkdir(parents=True, exist_ok=True)
@@ -854,6 +849,7 @@ def _extract_and_report(ds: Dataset, trained, dirs: _BuildDirs, opts: BuildOptio
             "products": written,
             "constraints": constraints,
             "photometry": _photometry(trained, ds),
+            "uncertainty_calibration": products.uncertainty_calibration,
             "altimetry_holdout": ctx["holdout"],
             "threads": ctx["threads"],
             "images": checks["images"],

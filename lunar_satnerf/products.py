@@ -58,11 +58,18 @@ class GridProducts:
     shadowfree:
         Radiance from nadir with sun visibility 1 (I/F).
     uncertainty:
-        Depth spread of the rendering weights, metres.
+        Height standard deviation, metres: the model's own layer where it has one (the surface
+        model's calibrated Laplace layer), else the depth spread of the rendering weights.
     opacity:
         The field's opacity along each vertical (not masked).
     sun_direction:
         ``(3,)`` body-fixed sun of the ``shadowfree`` layer.
+    tags:
+        Metadata written with the rasters.
+    uncertainty_calibration:
+        How the model's own uncertainty layer was scaled
+        (:meth:`lunar_satnerf.surface.calibration.ScaleCalibration.to_dict`), ``None`` for the
+        depth spread.
     """
 
     grid: object
@@ -73,6 +80,7 @@ class GridProducts:
     opacity: np.ndarray
     sun_direction: np.ndarray
     tags: dict = field(default_factory=dict)
+    uncertainty_calibration: dict | None = None
 
     def dem(self):
         """The heights as a :class:`dem.DEM` (float32, NaN nodata) with the tags."""
@@ -220,7 +228,7 @@ def render_grid(field_, grid=None, *, sun_direction=None, method: str | None = N
             bar.close()
     own = field_.model.uncertainty_layer(field_, grid) if uncertainty else None
     if own is not None:
-        layers["uncertainty"] = np.asarray(own, dtype=np.float64).reshape(rows, cols)
+        layers["uncertainty"] = np.asarray(own.sigma, dtype=np.float64).reshape(rows, cols)
     with np.errstate(invalid="ignore"):
         bad = ~(layers["opacity"] >= min_opacity) if min_opacity > 0 else ~np.isfinite(layers["opacity"])
     for k in ("height", "albedo", "shadowfree", "uncertainty"):
@@ -230,7 +238,8 @@ def render_grid(field_, grid=None, *, sun_direction=None, method: str | None = N
             "training_seconds": f"{field_.seconds:.1f}", "dataset": str(field_.dataset_dir)}
     return GridProducts(grid=grid, height=layers["height"], albedo=layers["albedo"] if has_albedo else None,
                         shadowfree=layers["shadowfree"], uncertainty=layers["uncertainty"],
-                        opacity=layers["opacity"], sun_direction=sun_body, tags=tags)
+                        opacity=layers["opacity"], sun_direction=sun_body, tags=tags,
+                        uncertainty_calibration=None if own is None else own.calibration)
 
 
 def extract_dem(field_, grid=None, *, method: str | None = None, min_opacity: float = 0.5,

@@ -241,8 +241,10 @@ class FieldModel(nn.Module, abc.ABC):
         return None
 
     def uncertainty_layer(self, field_, grid):
-        """The model's own height uncertainty (m) on ``grid`` ``(rows, cols)``, or ``None``: then
-        the products' uncertainty is the depth spread of the rendering weights."""
+        """The model's own height uncertainty on ``grid``
+        (:class:`lunar_satnerf.surface.products.UncertaintyLayer`: metres ``(rows, cols)`` and its
+        calibration), or ``None``: then the products' uncertainty is the depth spread of the
+        rendering weights."""
         return None
 
     def surface_depth(self, origins: torch.Tensor, dirs: torch.Tensor, near: torch.Tensor, far: torch.Tensor):

@@ -808,7 +808,8 @@ class SurfaceField(FieldModel):
         return np.minimum(sig, self.scene.slab_thickness) * self.metres
 
     def uncertainty_layer(self, field_, grid):
-        """The Laplace height uncertainty (:meth:`height_uncertainty`) sampled on ``grid``, metres
+        """The Laplace height uncertainty (:meth:`height_uncertainty`) sampled on ``grid``, metres,
+        calibrated on the held-out LOLA shots where the dataset has some
         (:func:`lunar_satnerf.surface.products.uncertainty_layer`); ``None`` without a dataset."""
         from ..surface.products import uncertainty_layer
 

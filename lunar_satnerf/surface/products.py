@@ -7,7 +7,9 @@ Laplace approximation of the training objective
 (:meth:`lunar_satnerf.models.surface.SurfaceField.height_uncertainty`), sampled on a map grid.
 It is large where no lit pixel and no anchor says anything about the height (a permanently
 shadowed floor between LOLA tracks), unlike the depth spread of the rendering weights, which
-for this model only reflects the S-density's width.
+for this model only reflects the S-density's width. Where the field's dataset holds out LOLA
+tracks from anchoring (as ``lunar-dem build`` does), the layer is scaled so that 68 % of the
+held-out shots' residuals fall inside one sigma (:mod:`lunar_satnerf.surface.calibration`).
 """
 
 from __future__ import annotations
@@ -17,16 +19,66 @@ import math
 import numpy as np
 import torch
 
-from ..errors import SatNerfError
+from dataclasses import dataclass
 
-__all__ = ["uncertainty_layer"]
+from ..errors import SatNerfError
+from .calibration import ScaleCalibration, calibration_scale
+
+__all__ = ["UncertaintyLayer", "uncertainty_layer", "heldout_calibration"]
+
+
+@dataclass(frozen=True)
+class UncertaintyLayer:
+    """A height uncertainty layer and how it was calibrated.
+
+    Attributes
+    ----------
+    sigma:
+        ``(rows, cols)`` height standard deviation, metres (NaN where no training view reaches).
+    calibration:
+        :meth:`ScaleCalibration.to_dict` of the scale applied (1.0, ``determined`` False, where
+        none was measured, with the reason).
+    """
+
+    sigma: np.ndarray
+    calibration: dict
+
+
+def heldout_calibration(field_, sigma_at) -> ScaleCalibration:
+    """The scale of the layer ``sigma_at`` (a tensor of metres at normalised lateral points ``(P, 2)``) that
+    puts 68 % of the residuals of the dataset's held-out LOLA shots inside one sigma, each shot's
+    own error (:func:`lunar_satnerf.anchors.altimetry_precision`, its horizontal part on the
+    DEM's slope) added in quadrature (:func:`lunar_satnerf.surface.calibration.calibration_scale`)."""
+    from ..anchors import altimetry_precision, altimetry_shots
+
+    ds = field_.dataset
+    lon, lat, hgt = altimetry_shots(ds, "holdout")
+    if not len(lon):
+        return ScaleCalibration(1.0, False, 0, None, None,
+                                "the dataset holds out no altimetry track (lunar-dem build holds out every k-th, "
+                                "--lola-holdout): the layer is the Laplace approximation's, uncalibrated")
+    model, norm = field_.model, field_.normalization
+    p = norm.to_normalized(norm.frame.lonlat_to_local(lon, lat, hgt))
+    xy = torch.as_tensor(p[:, :2], dtype=torch.float32)
+    with torch.no_grad():
+        hs = model.height.evaluator()(xy, order=1)
+        seen = model.reached(xy)
+        sig = sigma_at(xy.double()).double().numpy()
+    metres = float(model.metres)
+    resid = (hs.h.double().numpy() - p[:, 2]) * metres
+    resid[~seen.numpy()] = np.nan
+    slope = np.hypot(hs.hx.double().numpy(), hs.hy.double().numpy())
+    range_sigma, horizontal_sigma = altimetry_precision(ds)
+    noise = np.hypot(range_sigma, slope * horizontal_sigma)
+    return calibration_scale(resid, sig, noise)
 
 
 def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int = 4, samples: int = 64,
-                      seed: int = 0) -> np.ndarray:
+                      seed: int = 0, calibrate: bool = True) -> UncertaintyLayer:
     """Height standard deviation (m) of a trained ``surface`` field on ``grid``, ``(rows, cols)``.
 
-    NaN where the DEM is NaN (where no training view reaches).
+    NaN where the DEM is NaN (where no training view reaches). Scaled by
+    :func:`heldout_calibration` where the dataset holds out LOLA tracks and ``calibrate``.
 
     Parameters
     ----------
@@ -43,6 +95,8 @@ def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int =
         Perturbation samples of the Gaussian posterior.
     seed:
         Seed of the ray subset, the probes and the samples.
+    calibrate:
+        Scale the layer on the held-out LOLA shots (``False``: the Laplace approximation as it is).
     """
     from ..render import RayBatch
     from ..rays import dataset_rays
@@ -67,6 +121,8 @@ def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int =
     sig = model.height_uncertainty(batch, rays.target[pick], n_rays=n_all, probes=probes, samples=samples,
                                    generator=gen)
     raster = HeightRaster(torch.as_tensor(sig), model.bounds)
+    cal = (heldout_calibration(field_, raster) if calibrate else
+           ScaleCalibration(1.0, False, 0, None, None, "calibration not asked for"))
     grid = field_.default_grid() if grid is None else grid
     lon, lat = grid.lonlat()
     p = norm.to_normalized(norm.frame.lonlat_to_local(lon, lat, np.zeros_like(lon)))
@@ -74,5 +130,5 @@ def uncertainty_layer(field_, grid=None, *, max_rays: int = 65536, probes: int =
     out = raster(xy)
     with torch.no_grad():
         seen = torch.isfinite(model.height_at(xy.float()))
-    out = torch.where(seen, out, torch.full_like(out, float("nan")))
-    return out.double().numpy().reshape(lon.shape)
+    out = torch.where(seen, out * cal.scale, torch.full_like(out, float("nan")))
+    return UncertaintyLayer(out.double().numpy().reshape(lon.shape), cal.to_dict())

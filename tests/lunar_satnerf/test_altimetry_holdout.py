@@ -153,6 +153,10 @@ def test_the_report_headlines_the_held_out_shots(lola_build):
     assert n_anchor + altimetry_shots(train, "holdout")[0].size == altimetry_shots(load_dataset(ds_dir), "all")[0].size
     assert head["n"] + head["n_excluded"] + head["n_outliers_excluded"] == altimetry_shots(train, "holdout")[0].size
     assert rep["threads"]["torch"] >= 1 and rep["photometry"]["model"]
+    # the uncertainty layer is scaled on those held-out shots (or says why it is not)
+    cal = rep["uncertainty_calibration"]
+    assert cal["n_shots"] <= head["n"] + head["n_excluded"] + head["n_outliers_excluded"]
+    assert cal["determined"] or cal["reason"]
 
 
 def test_without_a_holdout_the_report_says_the_shots_are_anchors(lola_build):
@@ -164,6 +168,7 @@ def test_without_a_holdout_the_report_says_the_shots_are_anchors(lola_build):
     assert rep["altimetry"]["shots"] == "all" and rep["altimetry"]["anchored"] is True
     assert "not an independent" in rep["altimetry"]["note"]
     assert rep["inputs"]["trained_on"] == str(ds_dir)
+    assert rep["uncertainty_calibration"]["scale"] == 1.0 and "holds out no altimetry" in rep["uncertainty_calibration"]["reason"]
     with pytest.raises(ConfigError, match="--lola-holdout must be an integer >= 0"):
         build(ds_dir, base / "b1", iters=2, lola_holdout=-1)
 

@@ -288,7 +288,7 @@ def test_shadow_free_and_relit_renders(trained, tmp_path):
 def test_uncertainty_layer(trained):
     from lunar_satnerf.surface.products import uncertainty_layer
 
-    unc = uncertainty_layer(trained, max_rays=2048)
+    unc = uncertainty_layer(trained, max_rays=2048).sigma
     assert unc.shape == trained.default_grid().shape
     assert np.isfinite(unc).all() and (unc > 0).all()  # the default grid is the scene's bounds
     assert np.median(unc) < trained.scene.slab_thickness * trained.normalization.scale

@@ -142,6 +142,11 @@ class SurfaceOptions:
                                         "height offset, learned under a Gaussian prior of this standard deviation "
                                         "(LOLA's orbits after crossover adjustment: 0.5-1 m, Mazarico et al. 2012; "
                                         "0: no per-track offsets)", ge=0)
+    lola_track_shift: bool = _f(True, "learn a horizontal shift per LOLA track (its geolocation error, common to "
+                                      "its shots: 10-20 m for LOLA, Mazarico et al. 2012) under a Gaussian prior of "
+                                      "the altimetry's declared horizontal sigma (altimetry_precision), each shot "
+                                      "keeping its footprint radius as its own; off: that sigma is each shot's own, "
+                                      "on the local slope")
     tiepoint_weight: float = _f(0.02, "weight of the tie-point anchor loss", ge=0)
     tiepoint_mode: str = _f("plane", "what tie points anchor: the datum and tilt of the surface (plane) or every "
                                      "point's height (points)", ("plane", "points"))
@@ -250,6 +255,8 @@ class SurfaceField(FieldModel):
         lola = next((a for a in anchors if a.kind == "lola"), None)
         n_tracks = lola.n_tracks if lola is not None and opts.lola_track_sigma_m > 0 else 0
         self.lola_track_offsets = nn.Parameter(torch.zeros(n_tracks))
+        n_shift = lola.n_tracks if lola is not None and opts.lola_track_shift and lola.shift_sigma > 0 else 0
+        self.lola_track_shifts = nn.Parameter(torch.zeros(n_shift, 2))
         self.albedo_net = FeatureField(self.bounds, ares, features=opts.albedo_features, hidden=opts.albedo_hidden,
                                        seed=config.seed)
         # the albedo's upper bound: a multiple of the starting albedo (a buffer, so a saved field
@@ -697,9 +704,14 @@ class SurfaceField(FieldModel):
     # ---- anchors and products -------------------------------------------------------------
     def _track_terms(self, anchors) -> dict:
         """The per-track offsets and their prior for :meth:`HeightAnchors.loss` of ``anchors``."""
-        if anchors.kind != "lola" or anchors.track is None or not self.lola_track_offsets.numel():
+        if anchors.kind != "lola" or anchors.track is None:
             return {}
-        return {"track_offsets": self.lola_track_offsets, "track_sigma": self.opts.lola_track_sigma_m / self.metres}
+        out = {}
+        if self.lola_track_offsets.numel():
+            out.update(track_offsets=self.lola_track_offsets, track_sigma=self.opts.lola_track_sigma_m / self.metres)
+        if self.lola_track_shifts.numel():
+            out.update(track_shifts=self.lola_track_shifts, shift_sigma=float(anchors.shift_sigma))
+        return out
 
     @property
     def anchor_report(self) -> dict:
@@ -711,11 +723,18 @@ class SurfaceField(FieldModel):
         for a in self.anchors:
             entry = rep.setdefault(a.kind, {})
             entry.update(a.info)
-            entry["residual_now"] = a.residual_stats(hev, self.metres)
-            if self._track_terms(a):
+            terms = self._track_terms(a)
+            entry["residual_now"] = a.residual_stats(hev, self.metres, terms.get("track_shifts"))
+            if "track_offsets" in terms:
                 off = self.lola_track_offsets.detach().double().numpy() * self.metres
                 entry["track_offsets_m"] = {"tracks": int(off.size), "rms": float(np.sqrt(np.mean(off ** 2))),
                                             "max_abs": float(np.max(np.abs(off)))}
+            if "track_shifts" in terms:
+                sh = self.lola_track_shifts.detach().double().numpy() * self.metres
+                entry["track_shifts_m"] = {"tracks": int(sh.shape[0]), "prior_sigma": float(a.shift_sigma * self.metres),
+                                           "rms_east": float(np.sqrt(np.mean(sh[:, 0] ** 2))),
+                                           "rms_north": float(np.sqrt(np.mean(sh[:, 1] ** 2))),
+                                           "max_abs": float(np.max(np.abs(sh)))}
         return rep
 
     def uncertainty_level(self) -> int:
@@ -798,9 +817,11 @@ class SurfaceField(FieldModel):
                    "control": self.opts.control_weight}
         for anc in self.anchors:
             if len(anc) and anc.mode == "points" and weights.get(anc.kind, 0.0) > 0:
-                hs = self.height.evaluator()(anc.xy, order=1)
+                shifts = self._track_terms(anc).get("track_shifts")
+                axy = anc.xy if shifts is None else anc.xy + shifts.detach()[anc.track]
+                hs = self.height.evaluator()(axy, order=1)
                 sig = torch.sqrt(anc.sigma ** 2 + (hs.hx ** 2 + hs.hy ** 2) * anc.sigma_xy ** 2).double().numpy()
-                design = bspline_design(anc.xy.double().numpy(), self.bounds, cells).multiply(1.0 / sig[:, None])
+                design = bspline_design(axy.double().numpy(), self.bounds, cells).multiply(1.0 / sig[:, None])
                 terms.append((design.tocsr(), n_all * weights[anc.kind] / (sigma_i2 * len(anc))))
         seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=generator)) if generator is not None else 0
         post = GaussianHeights((ny, nx), data, terms)
@@ -841,6 +862,10 @@ class SurfaceField(FieldModel):
         state_dict.setdefault(tkey, torch.zeros(0))
         if state_dict[tkey].shape != self.lola_track_offsets.shape:
             self.lola_track_offsets = nn.Parameter(torch.zeros_like(state_dict[tkey]))
+        skey = f"{prefix}lola_track_shifts"  # likewise (none before them)
+        state_dict.setdefault(skey, torch.zeros(0, 2))
+        if state_dict[skey].shape != self.lola_track_shifts.shape:
+            self.lola_track_shifts = nn.Parameter(torch.zeros_like(state_dict[skey]))
         for attr, key, extra in (("height", "height.pyramid.levels", 3), ("albedo_net", "albedo_net.levels", 1)):
             shapes = []
             i = 0

@@ -22,7 +22,15 @@ is taken detached).
   first (:func:`flag_outliers`): after a first fit (each shot's height predicted by a robust
   plane through its nearest neighbours), a shot whose residual exceeds
   ``k * max(NMAD, floor)`` (``k`` = :data:`OUTLIER_K`) is flagged; ``info["flagged_outliers"]``
-  counts them (one shot 10 km off otherwise multiplied the training loss by 70).
+  counts them (one shot 10 km off otherwise multiplied the training loss by 70). A LOLA track's
+  errors are common to its shots -- a radial orbit error and a horizontal geolocation error of
+  10-20 m -- so the surface model learns, per track, a height offset and a horizontal shift
+  (:meth:`HeightAnchors.loss`, ``track_offsets`` / ``track_shifts``) under Gaussian priors of
+  those sizes, instead of bending the surface to each track (each shot then keeps only its
+  footprint radius as ``sigma_xy``). Measured on ``large`` (5 tracks, 10 m geolocation error),
+  LOLA anchors alone, 120 s: DEM MAE 0.48 -> 0.45 m with the shifts, 0.46 -> 0.43 m after the
+  median is removed (0.32 m without anchors: the tracks' ~1 m radial errors, which parallel
+  tracks without crossovers cannot separate from a broad undulation, still print faintly).
 * **Tie points** (:func:`tiepoint_anchors`): points triangulated by the bundle-adjustment layer
   (:func:`cameras.triangulation.triangulate`), weighted by their reprojection error as Sat-NeRF
   and DS-NeRF weight their sparse depth: ``sigma = max(err_px, floor) * GSD / sin(angle)``, the
@@ -95,6 +103,10 @@ class HeightAnchors:
     track:
         ``(N,)`` int64 track of each point (LOLA: 0, 1, ... over the dataset's tracks), or
         ``None``; with it a per-track height offset may be learned (:meth:`loss`).
+    shift_sigma:
+        Prior standard deviation (normalised units, per axis) of a horizontal shift common to a
+        track's points (its geolocation error), learned where positive (:meth:`loss`); the
+        points' ``sigma_xy`` is then their own error beyond it.
     """
 
     kind: str
@@ -106,6 +118,7 @@ class HeightAnchors:
     mode: str = "points"
     systematic: float = 0.0
     track: torch.Tensor | None = None
+    shift_sigma: float = 0.0
 
     def __len__(self) -> int:
         return int(self.z.shape[0])
@@ -115,17 +128,21 @@ class HeightAnchors:
         """``1 + max(track)`` (0 without tracks or points)."""
         return int(self.track.max()) + 1 if self.track is not None and len(self) else 0
 
-    def standardized_residuals(self, field_, track_offsets: torch.Tensor | None = None) -> torch.Tensor:
+    def standardized_residuals(self, field_, track_offsets: torch.Tensor | None = None,
+                               track_shifts: torch.Tensor | None = None) -> torch.Tensor:
         """``r_k`` (see the module docstring), ``(N,)``, differentiable in the height field; the
-        point heights raised by ``track_offsets[track]`` (normalised units) where given."""
-        s = field_(self.xy, order=1)
+        point heights raised by ``track_offsets[track]`` and the points moved by
+        ``track_shifts[track]`` ``(n_tracks, 2)`` (normalised units) where given."""
+        xy = self.xy if track_shifts is None or self.track is None else self.xy + track_shifts[self.track]
+        s = field_(xy, order=1)
         slope2 = (s.hx * s.hx + s.hy * s.hy).detach()
         sig = torch.sqrt(self.sigma * self.sigma + slope2 * self.sigma_xy * self.sigma_xy)
         self._sigma_eff = sig
         z = self.z if track_offsets is None or self.track is None else self.z + track_offsets[self.track]
         return (s.h - z) / sig
 
-    def loss(self, field_, track_offsets: torch.Tensor | None = None, track_sigma: float = 0.0) -> torch.Tensor:
+    def loss(self, field_, track_offsets: torch.Tensor | None = None, track_sigma: float = 0.0,
+             track_shifts: torch.Tensor | None = None, shift_sigma: float = 0.0) -> torch.Tensor:
         """The anchor loss (0 for no anchors): the mean pseudo-Huber loss of the standardised
         residuals (``mode="points"``), or the Mahalanobis norm of their plane (``"plane"``).
 
@@ -133,16 +150,20 @@ class HeightAnchors:
         orbit error is common to its shots), learned under the Gaussian prior of standard
         deviation ``track_sigma`` (normalised units): ``sum_t (offset_t / track_sigma)^2`` is
         added over the point count, the anchors' negative log posterior up to a factor 2.
+        ``track_shifts`` ``(n_tracks, 2)``: a horizontal shift per track (its geolocation error,
+        also common to its shots), under the prior ``shift_sigma`` per axis, added the same way.
         """
         if len(self) == 0:
             return torch.zeros((), dtype=self.z.dtype)
-        r = self.standardized_residuals(field_, track_offsets)
+        r = self.standardized_residuals(field_, track_offsets, track_shifts)
         if self.mode == "points" or len(self) < 3:
             out = pseudo_huber(r).mean()
         else:
             out = self.plane_loss(r)
         if track_offsets is not None and self.track is not None and track_sigma > 0:
             out = out + ((track_offsets / track_sigma) ** 2).sum() / len(self)
+        if track_shifts is not None and self.track is not None and shift_sigma > 0:
+            out = out + ((track_shifts / shift_sigma) ** 2).sum() / len(self)
         return out
 
     def plane_loss(self, r: torch.Tensor) -> torch.Tensor:
@@ -162,11 +183,13 @@ class HeightAnchors:
         return (beta @ normal @ beta) / 3.0
 
     @torch.no_grad()
-    def residual_stats(self, field_, metres_per_unit: float) -> dict:
-        """Median, NMAD and max |residual| of ``h - z`` in metres, and the point count."""
+    def residual_stats(self, field_, metres_per_unit: float, track_shifts: torch.Tensor | None = None) -> dict:
+        """Median, NMAD and max |residual| of ``h - z`` in metres (at the points moved by
+        ``track_shifts`` where given), and the point count."""
         if len(self) == 0:
             return {"n": 0}
-        r = (field_(self.xy).h - self.z).double().numpy() * metres_per_unit
+        xy = self.xy if track_shifts is None or self.track is None else self.xy + track_shifts[self.track]
+        r = (field_(xy).h - self.z).double().numpy() * metres_per_unit
         med = float(np.median(r))
         return {"n": int(r.size), "median_m": med, "nmad_m": float(1.4826 * np.median(np.abs(r - med))),
                 "max_abs_m": float(np.max(np.abs(r)))}
@@ -178,7 +201,8 @@ class HeightAnchors:
     def subset(self, mask) -> "HeightAnchors":
         m = torch.as_tensor(mask, dtype=torch.bool)
         return HeightAnchors(self.kind, self.xy[m], self.z[m], self.sigma[m], self.sigma_xy[m], dict(self.info),
-                             self.mode, self.systematic, None if self.track is None else self.track[m])
+                             self.mode, self.systematic, None if self.track is None else self.track[m],
+                             self.shift_sigma)
 
 
 def _from_local(kind: str, enu: np.ndarray, sigma_m: np.ndarray, sigma_xy_m: np.ndarray, norm,
@@ -264,7 +288,7 @@ def flag_outliers(enu, *, floor_m: float, k: float = OUTLIER_K, neighbours: int 
 def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | None = None,
                  sigma_range_m: float = LOLA_RANGE_SIGMA_M, gsd_floor: float = 0.25,
                  footprint_radius_m: float = LOLA_FOOTPRINT_RADIUS_M, outlier_floor_m: float = 1.0,
-                 track=None) -> HeightAnchors:
+                 track=None, track_shift_sigma_m: float = 0.0) -> HeightAnchors:
     """LOLA shots ``(lon, lat, height above the reference sphere)`` as height anchors.
 
     Parameters
@@ -285,6 +309,9 @@ def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | 
     track:
         ``(N,)`` track of each shot (:func:`lunar_satnerf.anchors.altimetry_shot_tracks`), kept
         for the per-track offsets of :meth:`HeightAnchors.loss`; ``None``: none.
+    track_shift_sigma_m:
+        Prior sigma (m, per axis) of a horizontal shift per track (needs ``track``; 0: none);
+        ``footprint_radius_m`` is then each shot's own horizontal error beyond its track's.
     """
     lon = np.asarray(lon, dtype=np.float64).ravel()
     lat = np.asarray(lat, dtype=np.float64).ravel()
@@ -309,6 +336,8 @@ def lola_anchors(lon, lat, height_m, norm, *, bounds_local=None, gsd_m: float | 
     anc = _from_local("lola", enu, sigma, np.full(lon.size, float(footprint_radius_m)), norm, bounds_local,
                       {"given": int(lon.size), "flagged_outliers": int(flagged.sum())}, track)
     anc.info["dropped_invalid"] -= int(flagged.sum())
+    if track is not None and track_shift_sigma_m > 0:
+        anc.shift_sigma = float(track_shift_sigma_m) / float(norm.scale)
     return anc
 
 

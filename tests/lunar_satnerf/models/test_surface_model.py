@@ -446,3 +446,36 @@ def test_per_track_lola_offsets_take_up_each_tracks_radial_error(tmp_path):
         else:
             assert f.model.lola_track_offsets.numel() == 0
     assert maes[1.0] < 0.85 * maes[0.0], maes
+
+
+def test_per_track_lola_shifts_take_up_each_tracks_geolocation_error(tmp_path):
+    """Four LOLA tracks across the crater and the hill, each recorded 4 m off its true ground
+    track (the heights are those of the true points), the manifest declaring 4 m horizontal
+    error: the learned shifts point back (correlation > 0.7 with the negated errors, per axis
+    pooled) and the DEM is closer to the truth than with the shifts off (lola_track_shift False,
+    where the 4 m is each shot's own error on the slope)."""
+    root = make_dataset(tmp_path / "ds", size=32, views=3)
+    rng = np.random.default_rng(1)
+    e = np.repeat([-30.0, -15.0, 10.0, 25.0], 24) + rng.normal(0, 1, 96)
+    n = np.tile(np.linspace(-45, 45, 24), 4)
+    track = np.repeat([0, 1, 2, 3], 24)
+    shift = np.array([[4.0, -3.0], [-4.0, 3.0], [3.0, 4.0], [-3.0, -4.0]])
+    write_shots(root, e + shift[track, 0], n + shift[track, 1], terrain(e, n, EXTENT, RELIEF), track=track)
+    m = json.loads((root / "scene.json").read_text())
+    m["altimetry_precision"] = {"range_sigma_m": 0.1, "horizontal_sigma_m": 4.0}
+    write_manifest(root, {k: v for k, v in m.items() if k not in ("format", "version")})
+    maes = {}
+    for on in (True, False):
+        f = train_field(root, model="surface", iters=160, progress=False, anchors=("lola",), lola_track_shift=on,
+                        **FAST)
+        err, _ = dem_errors(f, root)
+        maes[on] = float(np.nanmean(np.abs(err)))
+        got = f.model.lola_track_shifts.detach().double().numpy() * f.normalization.scale
+        if on:
+            assert got.shape == (4, 2) and np.all(np.isfinite(got))
+            assert np.corrcoef(got.ravel(), -shift.ravel())[0, 1] > 0.7, got
+            rep = f.model.anchor_report["lola"]["track_shifts_m"]
+            assert rep["tracks"] == 4 and rep["prior_sigma"] == pytest.approx(4.0, rel=1e-5)
+        else:
+            assert got.shape == (0, 2) and "track_shifts_m" not in f.model.anchor_report["lola"]
+    assert maes[True] < 0.85 * maes[False], maes

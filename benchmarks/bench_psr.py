@@ -68,22 +68,14 @@ def dataset(cache: Path, holdout: int) -> Path:
     """The scene's dataset directory (simulated once into ``cache``); with ``holdout`` >= 2, a
     manifest beside it that holds every ``holdout``-th LOLA track out of anchoring, as
     ``lunar-dem build`` does (the uncertainty layer is calibrated on those tracks)."""
-    from lunar_satnerf.anchors import holdout_manifest
-    from lunar_satnerf.dataset import write_manifest
+    from lunar_satnerf.anchors import write_holdout_dataset
     from lunar_satnerf.scene import simulate
 
     out = cache / "polar-{views}v-{size}px-seed{seed}".format(**SCENE)
     if not (out / "scene.json").is_file():
         simulate("polar", out, overwrite=True, **SCENE)
-    if holdout < 2:
-        return out
-    m, _ = holdout_manifest(load_dataset(out), holdout, 0)
-    if m is None:
-        return out
-    held = cache / f"{out.name}-holdout{holdout}"
-    held.mkdir(exist_ok=True)
-    write_manifest(held, m)
-    return held
+    held = write_holdout_dataset(out, cache / f"{out.name}-holdout{holdout}", holdout, 0) if holdout >= 2 else None
+    return out if held is None else held
 
 
 def albedo_stats(est: np.ndarray, truth: np.ndarray, sel: np.ndarray) -> dict:
@@ -244,7 +236,7 @@ def write_markdown(rows: list[dict], argv: list[str], path: Path) -> None:
             "budget buys vary); not edited by hand. Scene: `lunar-dem simulate --preset polar --views {views} "
             "--size {size} --seed {seed} --effects {eff}` (GSD {gsd:.2f} m); the `surface` model with its defaults "
             "(reflectance learned, no hint), `ambient_bounces` as the run says; {hold}.").format(
-        hold=("LOLA anchors: every shot but those of every {}-th track, held out as `lunar-dem build` holds them "
+        hold=("LOLA anchors: every shot but those of one track in {}, held out as `lunar-dem build` holds them "
               "out, on which the uncertainty layer is scaled".format(r["lola_holdout"]) if r.get("lola_holdout")
               else "LOLA anchors: every shot (no track held out, the uncertainty layer is not scaled)"),
         eff=",".join(SCENE["effects"]), gsd=r["gsd"], **{k: v for k, v in SCENE.items() if k != "effects"})

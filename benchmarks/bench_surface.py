@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 
 from lunar_satnerf import train_field  # noqa: E402
+from lunar_satnerf.anchors import LOLA_HOLDOUT_EVERY, write_holdout_dataset  # noqa: E402
 from lunar_satnerf.dataset import load_dataset  # noqa: E402
 
 DOCS = ROOT / "docs" / "benchmarks"
@@ -85,6 +86,18 @@ def score(scorer, dem) -> dict:
                        "mae_gsd": st["mae"] / gsd}
     out["all"]["valid"] = float(s["n"] / max(s["n"] + s["n_excluded"], 1))
     return out
+
+
+def uncertainty_measures(field_, scorer) -> dict:
+    """The surface model's uncertainty layer at the end of a run against the truth errors: its
+    Spearman correlation with ``|error|``, the shares inside 1 and 2 sigma as calibrated (on the
+    held-out LOLA tracks) and as the Laplace approximation gives it, and the calibration."""
+    prods = field_.ortho_products()
+    dem = prods.dem()
+    cal = prods.uncertainty_calibration or {}
+    raw = scorer.calibration(dem, prods.uncertainty / cal.get("scale", 1.0))
+    return {"layer": scorer.calibration(dem, prods.uncertainty), "raw_within_1sigma": raw["within_1sigma"],
+            "calibration": cal}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -148,6 +161,8 @@ def run(ds_dir: Path, model: str, anchors, seconds: list[float], seed: int, over
     result = {"rows": rows, "wall_s": wall, "steps": f.step, "relit_psnr": relit_psnr(f)}
     if model == "surface":
         result["anchor_report"] = f.model.anchor_report
+        if anchors is None:
+            result["uncertainty"] = uncertainty_measures(f, truths[str(ds_dir)])
     result["field"] = f
     return result
 
@@ -251,7 +266,9 @@ def write_markdown(all_results: dict, args, gsd: dict, path: Path, extras: dict)
              "`plane` is the best-fit plane to the truth on the same cells; the physical bound of stereo is "
              "about 0.2-0.4 GSD. On `polar`, `shadowed floor` are the cells in shadow in every view and `lit` "
              "the cells lit in every view (`truth/shadow_fraction.tif`). `surface` is the height "
-             "field with explicit lunar illumination (default anchors: tie points + LOLA); `surface, no "
+             "field with explicit lunar illumination (default anchors: tie points + LOLA"
+             + (f", one LOLA track in {args.lola_holdout} held out as `lunar-dem build` holds them out" if
+                args.lola_holdout >= 2 else "") + "); `surface, no "
              "anchors` turns anchoring off; the density / distance model(s) run with their defaults "
              "(`benchmarks/bench_field.py` measures them in full): "
              + ", ".join(f"`{k}`" for k in extras["density"]) + ".", ""]
@@ -275,6 +292,16 @@ def write_markdown(all_results: dict, args, gsd: dict, path: Path, extras: dict)
                 for label, results in per_model.items()}
         lines.append("Held-out view relit with its own (never trained) sun, PSNR against its image: "
                      + "; ".join(f"{k} {np.median(v):.1f} dB" for k, v in psnr.items() if v) + ".")
+        unc = [res["uncertainty"] for res in per_model.get("surface", []) if res.get("uncertainty")]
+        if unc:
+            u, c = unc[0]["layer"], unc[0]["calibration"]
+            scale = (f"scaled by {c['scale']:.2f} on {c['n_shots']} held-out LOLA shots" if c.get("determined")
+                     else f"not scaled ({c.get('reason')})")
+            lines += ["", f"Uncertainty layer (first surface run, at {max(float(x) for x in args.seconds.split(','))}"
+                          f" s; {scale}): Spearman correlation with |error| {u['spearman']:.3f}; "
+                          f"{100 * u['within_1sigma']:.1f} % of the errors inside 1 sigma "
+                          f"({100 * unc[0]['raw_within_1sigma']:.1f} % with the Laplace layer as it is), "
+                          f"{100 * u['within_2sigma']:.1f} % inside 2 sigma; median sigma {u['median_sigma']:.2f} m."]
         rep = [res.get("anchor_report") for res in per_model.get("surface", []) if res.get("anchor_report")]
         if rep:
             lines += ["", "Anchors (first surface run): " + "; ".join(
@@ -315,6 +342,9 @@ def main(argv=None) -> int:
                    help="density and distance models to run beside it with their defaults (comma-separated "
                         "names of benchmarks/bench_field.py's MODELS; default: snerf)")
     p.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch's default)")
+    p.add_argument("--lola-holdout", type=int, default=LOLA_HOLDOUT_EVERY, metavar="K",
+                   help="hold every K-th LOLA track out of anchoring, as lunar-dem build does (the uncertainty "
+                        f"layer is calibrated on them; default {LOLA_HOLDOUT_EVERY}, 0: none)")
     p.add_argument("--cache", default=str(ROOT / "bench_out" / "surface"), help="simulated scenes and raw results")
     p.add_argument("--out", default=str(DOCS / "surface.md"))
     p.add_argument("--merge", action="store_true",
@@ -350,6 +380,9 @@ def main(argv=None) -> int:
                     extras_density.setdefault(name, (name, {}))
     for scene in args.scenes.split(","):
         ds_dir = simulate_scene(scene, cache)
+        if args.lola_holdout >= 2:  # train as lunar-dem build does: every k-th LOLA track held out
+            ds_dir = write_holdout_dataset(ds_dir, cache / f"{scene}-holdout{args.lola_holdout}",
+                                           args.lola_holdout, 0) or ds_dir
         gsd[scene] = load_dataset(ds_dir).gsd_m
         truths: dict = {}
         per_model: dict = {}

@@ -34,7 +34,7 @@ from .errors import ConfigError
 
 __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
            "altimetry_precision", "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "holdout_tracks",
-           "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "holdout_manifest", "TiePoints", "triangulated_tiepoints", "tiepoint_images",
+           "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "holdout_manifest", "write_holdout_dataset", "TiePoints", "triangulated_tiepoints", "tiepoint_images",
            "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
 
 #: the anchors the models know, in their default order (``control``: the dataset's control
@@ -198,6 +198,22 @@ def holdout_manifest(dataset, every: int, seed: int) -> tuple[dict | None, dict]
                               "rule": "lunar_satnerf.anchors.holdout_tracks: every k-th track (ranked over the "
                                       "files, in time order) from a seeded start"}
     return m, tracks
+
+
+def write_holdout_dataset(dataset_dir, out_dir, every: int, seed: int = 0):
+    """Write ``out_dir/scene.json``: the dataset at ``dataset_dir`` with every ``every``-th LOLA
+    track held out from anchoring (:func:`holdout_manifest`; its files stay where they are, the
+    manifest names them by absolute path), as ``lunar-dem build`` trains; returns ``out_dir``, or
+    ``None`` (nothing written) where no track can be held out."""
+    from .dataset import load_dataset, write_manifest
+
+    m, _ = holdout_manifest(load_dataset(dataset_dir), every, seed)
+    if m is None:
+        return None
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_manifest(out, m)
+    return out
 
 
 @dataclass

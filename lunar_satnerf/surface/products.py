@@ -15,11 +15,10 @@ held-out shots' residuals fall inside one sigma (:mod:`lunar_satnerf.surface.cal
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
-
-from dataclasses import dataclass
 
 from ..errors import SatNerfError
 from .calibration import ScaleCalibration, calibration_scale

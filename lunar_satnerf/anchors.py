@@ -33,7 +33,7 @@ import numpy as np
 from .errors import ConfigError
 
 __all__ = ["ANCHOR_NAMES", "check_anchor_names", "altimetry_shots", "altimetry_shot_tracks", "altimetry_split",
-           "altimetry_precision", "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "LOLA_GEOLOCATION_SIGMA_M", "track_geolocation_sigma", "holdout_tracks",
+           "altimetry_precision", "LOLA_RANGE_SIGMA_M", "LOLA_FOOTPRINT_RADIUS_M", "holdout_tracks",
            "HOLDOUT_SUBSETS", "LOLA_HOLDOUT_EVERY", "holdout_manifest", "write_holdout_dataset", "TiePoints", "triangulated_tiepoints", "tiepoint_images",
            "view_emission_deg", "TIEPOINT_MAX_IMAGES"]
 
@@ -74,9 +74,6 @@ def _file_tracks(shots) -> np.ndarray:
 LOLA_RANGE_SIGMA_M = 0.1
 #: LOLA spot radius, metres (5 m footprints)
 LOLA_FOOTPRINT_RADIUS_M = 2.5
-#: LOLA's horizontal geolocation error, metres RMS per axis, common to a track's shots (~10 m
-#: after crossover analysis: Mazarico et al. 2012, J. Geodesy 86; Neumann et al. 2016)
-LOLA_GEOLOCATION_SIGMA_M = 10.0
 
 
 def altimetry_precision(dataset) -> tuple[float, float]:
@@ -89,14 +86,6 @@ def altimetry_precision(dataset) -> tuple[float, float]:
     given = getattr(dataset, "altimetry_precision", None) or {}
     return (float(given.get("range_sigma_m", LOLA_RANGE_SIGMA_M)),
             float(given.get("horizontal_sigma_m", LOLA_FOOTPRINT_RADIUS_M)))
-
-
-def track_geolocation_sigma(dataset) -> float:
-    """Horizontal error (m RMS per axis) common to each altimetry track's shots: the declared
-    ``horizontal_sigma_m`` (``altimetry_precision``; the simulator declares its tracks'
-    geolocation error), else LOLA's :data:`LOLA_GEOLOCATION_SIGMA_M` (real LOLA files do not say)."""
-    given = getattr(dataset, "altimetry_precision", None) or {}
-    return float(given.get("horizontal_sigma_m", LOLA_GEOLOCATION_SIGMA_M))
 
 
 def altimetry_split(dataset) -> list:

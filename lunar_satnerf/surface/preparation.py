@@ -45,13 +45,13 @@ def lola_height_anchors(dataset, norm, opts):
     """LOLA anchors from the dataset's altimetry files, or ``(None, reason)``."""
     if not dataset.altimetry:
         return None, "the dataset lists no altimetry files"
-    from ..anchors import LOLA_FOOTPRINT_RADIUS_M, altimetry_precision, altimetry_shot_tracks, track_geolocation_sigma
+    from ..anchors import LOLA_FOOTPRINT_RADIUS_M, altimetry_precision, altimetry_shot_tracks
 
     track = altimetry_shot_tracks(dataset) if opts.lola_track_sigma_m > 0 or opts.lola_track_shift else None
     range_sigma, horizontal = altimetry_precision(dataset)
-    # with a shift per track, the horizontal error is the tracks' (geolocation: declared, else
-    # LOLA's), and each shot keeps only its footprint's; without, the declared one is each shot's
-    shift = track_geolocation_sigma(dataset) if opts.lola_track_shift else 0.0
+    # with a shift per track, the declared horizontal error is the tracks' (geolocation), and
+    # each shot keeps only its footprint's; without, it is each shot's own
+    shift = horizontal if opts.lola_track_shift else 0.0
     own = min(horizontal, LOLA_FOOTPRINT_RADIUS_M) if shift > 0 else horizontal
     anc = lola_anchors(*dataset_altimetry_shots(dataset), norm, gsd_m=dataset.gsd_m, gsd_floor=opts.anchor_gsd_floor,
                        sigma_range_m=range_sigma, footprint_radius_m=own, track=track, track_shift_sigma_m=shift)

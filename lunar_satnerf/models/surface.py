@@ -143,10 +143,11 @@ class SurfaceOptions:
                                         "(LOLA's orbits after crossover adjustment: 0.5-1 m, Mazarico et al. 2012; "
                                         "0: no per-track offsets)", ge=0)
     lola_track_shift: bool = _f(True, "learn a horizontal shift per LOLA track (its geolocation error, common to "
-                                      "its shots: 10-20 m for LOLA, Mazarico et al. 2012) under a Gaussian prior of "
-                                      "the altimetry's declared horizontal sigma (altimetry_precision), each shot "
-                                      "keeping its footprint radius as its own; off: that sigma is each shot's own, "
-                                      "on the local slope")
+                                      "its shots: ~10 m for LOLA, Mazarico et al. 2012) under a Gaussian prior of "
+                                      "the altimetry's declared horizontal sigma (altimetry_precision; declare "
+                                      "~10 m for real LOLA files, which do not say: undeclared, no shift is "
+                                      "learned), each shot keeping its footprint radius as its own; off: the "
+                                      "declared sigma is each shot's own, on the local slope")
     tiepoint_weight: float = _f(0.02, "weight of the tie-point anchor loss", ge=0)
     tiepoint_mode: str = _f("plane", "what tie points anchor: the datum and tilt of the surface (plane) or every "
                                      "point's height (points)", ("plane", "points"))

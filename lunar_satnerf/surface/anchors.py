@@ -24,7 +24,8 @@ is taken detached).
   ``k * max(NMAD, floor)`` (``k`` = :data:`OUTLIER_K`) is flagged; ``info["flagged_outliers"]``
   counts them (one shot 10 km off otherwise multiplied the training loss by 70). A LOLA track's
   errors are common to its shots -- a radial orbit error and a horizontal geolocation error of
-  10-20 m -- so the surface model learns, per track, a height offset and a horizontal shift
+  10-20 m -- so the surface model learns, per track, a height offset and (where the dataset
+  declares its shots' horizontal error, ``altimetry_precision``) a horizontal shift
   (:meth:`HeightAnchors.loss`, ``track_offsets`` / ``track_shifts``) under Gaussian priors of
   those sizes, instead of bending the surface to each track (each shot then keeps only its
   footprint radius as ``sigma_xy``). Measured on ``large`` (5 tracks, 10 m geolocation error),

@@ -49,9 +49,11 @@ def lola_height_anchors(dataset, norm, opts):
 
     track = altimetry_shot_tracks(dataset) if opts.lola_track_sigma_m > 0 or opts.lola_track_shift else None
     range_sigma, horizontal = altimetry_precision(dataset)
-    # with a shift per track, the declared horizontal error is the tracks' (geolocation), and
-    # each shot keeps only its footprint's; without, it is each shot's own
-    shift = horizontal if opts.lola_track_shift else 0.0
+    # with a shift per track, a declared horizontal error is the tracks' (geolocation), and each
+    # shot keeps only its footprint's; without one (real LOLA files do not say, nor do exact
+    # laboratory shots) no shift is learned and the footprint is each shot's own, as before
+    declared = "horizontal_sigma_m" in (getattr(dataset, "altimetry_precision", None) or {})
+    shift = horizontal if opts.lola_track_shift and declared else 0.0
     own = min(horizontal, LOLA_FOOTPRINT_RADIUS_M) if shift > 0 else horizontal
     anc = lola_anchors(*dataset_altimetry_shots(dataset), norm, gsd_m=dataset.gsd_m, gsd_floor=opts.anchor_gsd_floor,
                        sigma_range_m=range_sigma, footprint_radius_m=own, track=track, track_shift_sigma_m=shift)

@@ -88,18 +88,27 @@ def test_surface_anchors_take_the_declared_precision(shots_root):
     from lunar_satnerf.models.surface import SurfaceOptions
     from lunar_satnerf.surface.preparation import lola_height_anchors
 
-    opts = SurfaceOptions(anchor_gsd_floor=0.0)
     got = {}
-    for key, prec in (("lola", None), ("declared", {"range_sigma_m": 0.3, "horizontal_sigma_m": 4.0})):
+    declared = {"range_sigma_m": 0.3, "horizontal_sigma_m": 4.0}
+    for key, prec, shift in (("lola", None, True), ("declared", declared, True), ("per shot", declared, False)):
+        opts = SurfaceOptions(anchor_gsd_floor=0.0, lola_track_shift=shift)
         ds = load_dataset(_with_precision(shots_root, prec))
         norm = SceneNormalization.from_dataset(ds)
         anc, why = lola_height_anchors(ds, norm, opts)
         assert why is None and len(anc) == 4
-        got[key] = (anc.sigma.double().numpy() * norm.scale, anc.sigma_xy.double().numpy() * norm.scale)
+        got[key] = (anc.sigma.double().numpy() * norm.scale, anc.sigma_xy.double().numpy() * norm.scale,
+                    anc.shift_sigma * norm.scale)
+    # undeclared: LOLA's range precision and footprint per shot, no track shift
     np.testing.assert_allclose(got["lola"][0], 0.1, rtol=1e-5)
     np.testing.assert_allclose(got["lola"][1], 2.5, rtol=1e-5)
+    assert got["lola"][2] == 0.0
+    # declared: the horizontal error is each track's (a shift learned under it), each shot keeps
+    # its footprint; with the shifts off it is each shot's own
     np.testing.assert_allclose(got["declared"][0], 0.3, rtol=1e-5)
-    np.testing.assert_allclose(got["declared"][1], 4.0, rtol=1e-5)
+    np.testing.assert_allclose(got["declared"][1], 2.5, rtol=1e-5)
+    assert got["declared"][2] == pytest.approx(4.0, rel=1e-9)
+    np.testing.assert_allclose(got["per shot"][1], 4.0, rtol=1e-5)
+    assert got["per shot"][2] == 0.0
 
 
 @pytest.mark.parametrize("preset", ["small", "large"])

@@ -819,7 +819,7 @@ class SurfaceField(FieldModel):
         for anc in self.anchors:
             if len(anc) and anc.mode == "points" and weights.get(anc.kind, 0.0) > 0:
                 shifts = self._track_terms(anc).get("track_shifts")
-                axy = anc.xy if shifts is None else anc.xy + shifts.detach()[anc.track]
+                axy = anc.positions(None if shifts is None else shifts.detach())
                 hs = self.height.evaluator()(axy, order=1)
                 sig = torch.sqrt(anc.sigma ** 2 + (hs.hx ** 2 + hs.hy ** 2) * anc.sigma_xy ** 2).double().numpy()
                 design = bspline_design(axy.double().numpy(), self.bounds, cells).multiply(1.0 / sig[:, None])

@@ -129,13 +129,17 @@ class HeightAnchors:
         """``1 + max(track)`` (0 without tracks or points)."""
         return int(self.track.max()) + 1 if self.track is not None and len(self) else 0
 
+    def positions(self, track_shifts: torch.Tensor | None = None) -> torch.Tensor:
+        """``(N, 2)`` the points' lateral positions, each moved by its track's shift where
+        ``track_shifts`` ``(n_tracks, 2)`` is given."""
+        return self.xy if track_shifts is None or self.track is None else self.xy + track_shifts[self.track]
+
     def standardized_residuals(self, field_, track_offsets: torch.Tensor | None = None,
                                track_shifts: torch.Tensor | None = None) -> torch.Tensor:
         """``r_k`` (see the module docstring), ``(N,)``, differentiable in the height field; the
         point heights raised by ``track_offsets[track]`` and the points moved by
         ``track_shifts[track]`` ``(n_tracks, 2)`` (normalised units) where given."""
-        xy = self.xy if track_shifts is None or self.track is None else self.xy + track_shifts[self.track]
-        s = field_(xy, order=1)
+        s = field_(self.positions(track_shifts), order=1)
         slope2 = (s.hx * s.hx + s.hy * s.hy).detach()
         sig = torch.sqrt(self.sigma * self.sigma + slope2 * self.sigma_xy * self.sigma_xy)
         self._sigma_eff = sig
@@ -189,8 +193,7 @@ class HeightAnchors:
         ``track_shifts`` where given), and the point count."""
         if len(self) == 0:
             return {"n": 0}
-        xy = self.xy if track_shifts is None or self.track is None else self.xy + track_shifts[self.track]
-        r = (field_(xy).h - self.z).double().numpy() * metres_per_unit
+        r = (field_(self.positions(track_shifts)).h - self.z).double().numpy() * metres_per_unit
         med = float(np.median(r))
         return {"n": int(r.size), "median_m": med, "nmad_m": float(1.4826 * np.median(np.abs(r - med))),
                 "max_abs_m": float(np.max(np.abs(r)))}

@@ -800,6 +800,16 @@ def _check_resume(dirs: _BuildDirs, opts: BuildOptions, fingerprint: str) -> Non
     check_resumable(state, dirs.ckpt, fingerprint=fingerprint, model=opts.model, quality=opts.quality)
 
 
+def _stereo_parallax(ds: Dataset) -> dict:
+    """How much the training views' stereo says about heights (:mod:`lunar_satnerf.stereo`): their
+    image motion per metre of height at the scene's centre and the best pair's parallax. Near-nadir
+    orbital views move together, and a build whose best pair needs tens of metres per pixel takes
+    its heights from the shading and the anchors."""
+    from .stereo import dataset_parallax
+
+    return dataset_parallax(ds, "train").to_dict()
+
+
 def _extract_and_report(ds: Dataset, trained, dirs: _BuildDirs, opts: BuildOptions, checks: dict, ctx: dict) -> dict:
     """The products, the comparisons and ``report.json``, staged and moved into the work folder."""
     from . import __version__
@@ -849,6 +859,7 @@ def _extract_and_report(ds: Dataset, trained, dirs: _BuildDirs, opts: BuildOptio
             "products": written,
             "constraints": constraints,
             "photometry": _photometry(trained, ds),
+            "stereo_parallax": _stereo_parallax(ds),
             "uncertainty_calibration": products.uncertainty_calibration,
             "altimetry_holdout": ctx["holdout"],
             "threads": ctx["threads"],

@@ -209,3 +209,18 @@ def test_resume_keeps_the_tracks_the_checkpoint_was_anchored_without(lola_build)
     assert {str(p): t for p, t in fresh.items()} != first["altimetry_holdout"]["held_out_tracks"]
     assert again["altimetry_holdout"]["kept_from"].endswith("training_dataset/scene.json")
     assert again["altimetry"]["n"] == first["altimetry"]["n"]
+
+
+def test_the_report_says_how_much_stereo_fixes_the_heights(lola_build):
+    from lunar_satnerf.stereo import dataset_parallax
+
+    ds_dir, rep, _ = lola_build
+    ds = load_dataset(ds_dir)
+    got = rep["stereo_parallax"]
+    assert sorted(got["motion_px_per_m"]) == sorted(ds.images[i].name for i in ds.split_indices("train"))
+    want = dataset_parallax(ds)
+    assert got["parallax_px_per_m"] == pytest.approx(want.parallax_px_per_m, rel=1e-12)
+    if want.parallax_px_per_m > 0:
+        assert got["metres_per_px"] == pytest.approx(1.0 / got["parallax_px_per_m"], rel=1e-12)
+    else:
+        assert got["metres_per_px"] is None and got["best_pair"] is None

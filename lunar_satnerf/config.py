@@ -213,9 +213,13 @@ class DensityOptions:
     ground_cells: int = _f(0, "cells per side of the learnable coarse ground the ground term starts from "
                               "(lunar_satnerf.ground; 0: the anchors' plane, fixed)", ge=0)
     anchors: tuple = _f(("lola", "tiepoints", "control"), "absolute anchors of depth supervision (DS-NeRF): LOLA "
-                                                          "shots, triangulated tie points and / or the dataset's "
-                                                          "control heights; () for none",
+                                                          "shots, triangulated tie points (only where no LOLA shot "
+                                                          "anchors, unless tiepoints_with_lola) and / or the "
+                                                          "dataset's control heights; () for none",
                         ("lola", "tiepoints", "control"))
+    tiepoints_with_lola: bool = _f(False, "supervise the depth with triangulated tie points also where LOLA shots "
+                                          "anchor the scene (off: tie points only without LOLA; matched across "
+                                          "different Suns they follow the moving shadow edges)")
     depth_weight: float = _f(0.05, "weight of the depth-supervision loss on anchor rays (0: off)", ge=0)
     depth_rays: int = _f(256, "anchor rays rendered per step for depth supervision", ge=1)
     depth_sigma_gsd: float = _f(0.5, "floor of an anchor ray's depth standard deviation, in GSD", gt=0)

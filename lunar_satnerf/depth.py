@@ -42,7 +42,7 @@ import torch
 
 from .errors import ConfigError
 
-__all__ = ["AnchorRays", "anchor_rays", "depth_loss", "anchor_edges", "LOLA_SLOPE"]
+__all__ = ["AnchorRays", "anchor_rays", "depth_loss", "anchor_edges", "LOLA_SLOPE", "TIEPOINTS_WITH_LOLA_REASON"]
 
 #: typical terrain slope used to turn LOLA's footprint radius into a height uncertainty
 LOLA_SLOPE = 0.1
@@ -172,8 +172,21 @@ def _rays_through(points, sigma_h, cams, images, norm, floor_m: float):
     return out, dropped_depth
 
 
-def anchor_rays(dataset, norm, names, train_images, *, floor_gsd: float = 0.5) -> AnchorRays:
+#: why the tie points are left out of the depth supervision where LOLA anchors the scene
+TIEPOINTS_WITH_LOLA_REASON = ("left out: LOLA shots anchor the scene, and tie points matched across different Suns "
+                              "follow the moving shadow edges (tiepoints_with_lola to use them too)")
+
+
+def anchor_rays(dataset, norm, names, train_images, *, floor_gsd: float = 0.5,
+                tiepoints_with_lola: bool = False) -> AnchorRays:
     """The anchor rays of ``names`` (``"lola"``, ``"tiepoints"``, ``"control"``) for the training cameras.
+
+    Tie points supervise the depth only where no LOLA shot gives an anchor ray, unless
+    ``tiepoints_with_lola``: matched across different Suns they follow the shadow edges, which
+    move with the Sun, so their triangulated heights are biased by metres; on ``large`` (120
+    CPU-s) S-NeRF's DEM had NMAD 1.74 m with LOLA and tie points, 1.02 m with LOLA alone and
+    3.90 m with tie points alone (flat start 2.86 m; docs/benchmarks/field.md's ablations). Their
+    entry in ``info`` then gives the reason.
 
     Parameters
     ----------
@@ -200,7 +213,11 @@ def anchor_rays(dataset, norm, names, train_images, *, floor_gsd: float = 0.5) -
     gsd = float(dataset.gsd_m)
     bounds = (*norm.east, *norm.north)
     parts, kinds, info = [], [], {}
-    for name in names:
+    # LOLA first: whether it anchors the scene decides the tie points' part
+    for name in sorted(names, key=lambda n: n != "lola"):
+        if name == "tiepoints" and not tiepoints_with_lola and info.get("lola", {}).get("rays", 0) > 0:
+            info[name] = {"given": 0, "points": 0, "rays": 0, "reason": TIEPOINTS_WITH_LOLA_REASON}
+            continue
         if name == "lola":
             pts, sig, inf = _lola_points(dataset, norm, bounds)
         elif name == "control":

@@ -193,7 +193,7 @@ class DensityField(FieldModel):
         if scene.dataset is None or not self.anchor_names or not self.uses_anchor_rays(opts):
             return AnchorRays.empty()
         return anchor_rays(scene.dataset, scene.normalization, self.anchor_names, scene.train_images,
-                           floor_gsd=opts.depth_sigma_gsd)
+                           floor_gsd=opts.depth_sigma_gsd, tiepoints_with_lola=opts.tiepoints_with_lola)
 
     def _visibility_mode(self, opts, scene: SceneInfo) -> str:
         """``"geometric"``, ``"learned"`` or ``"off"`` (see the ``sun_visibility`` option)."""

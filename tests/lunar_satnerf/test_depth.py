@@ -98,3 +98,41 @@ def test_every_density_model_trains_its_proposal_and_its_depth_term(model, shots
     assert all(math.isfinite(field.history[-1][k]) for k in ("proposal", "depth"))
     if model == "satnerf":
         assert {"solar_T", "solar_w"} <= set(field.history[-1])
+
+
+def _stub_tiepoints(calls):
+    """A stand-in for the matcher: three points on the synthetic terrain, 2 m sigma."""
+    def tiepoints(dataset, images, gsd_m):
+        calls.append(len(images))
+        e, n = np.array([5.0, -10.0, 15.0]), np.array([5.0, 10.0, -15.0])
+        from cameras import lonlat_to_xyz
+        from lunar_satnerf.rays import SceneNormalization as SN
+
+        frame = SN.from_dataset(dataset).frame
+        lon, lat, h = frame.local_to_lonlat(np.c_[e, n, terrain(e, n, EXTENT, RELIEF)])
+        return lonlat_to_xyz(lon, lat, h, dataset.body), np.full(3, 2.0), {"given": 3}
+    return tiepoints
+
+
+def test_tie_points_supervise_the_depth_only_where_lola_does_not(shots_dataset, tmp_path, monkeypatch):
+    import lunar_satnerf.depth as depth
+
+    calls = []
+    monkeypatch.setattr(depth, "_tiepoint_points", _stub_tiepoints(calls))
+    ds = load_dataset(shots_dataset)
+    norm = SceneNormalization.from_dataset(ds)
+    train = ds.split_indices("train")
+    # LOLA anchors the scene: the tie points are left out, with the reason, and never matched
+    rays = anchor_rays(ds, norm, ("tiepoints", "lola"), train)
+    assert rays.kinds == ("lola",) and rays.info["tiepoints"]["rays"] == 0
+    assert rays.info["tiepoints"]["reason"] == depth.TIEPOINTS_WITH_LOLA_REASON and calls == []
+    # asked for: both
+    both = anchor_rays(ds, norm, ("lola", "tiepoints"), train, tiepoints_with_lola=True)
+    assert both.kinds == ("lola", "tiepoints") and len(both) == len(rays) + both.info["tiepoints"]["rays"]
+    assert both.info["tiepoints"]["rays"] >= 3 and calls == [len(train)]
+    # no LOLA shot inside the scene: the tie points are the anchors
+    root = make_dataset(tmp_path / "far", size=16, views=2)
+    write_shots(root, np.array([5000.0, 6000.0]), np.array([0.0, 0.0]), np.array([0.0, 0.0]))
+    far = load_dataset(root)
+    only = anchor_rays(far, SceneNormalization.from_dataset(far), ("lola", "tiepoints"), far.split_indices("train"))
+    assert only.kinds == ("tiepoints",) and only.info["lola"]["rays"] == 0 and only.info["tiepoints"]["rays"] >= 3

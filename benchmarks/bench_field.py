@@ -145,6 +145,17 @@ def score(field, scorer: TruthScorer, dataset) -> dict:
             "coverage_central": cover, "signed_distance_m": signed_distance_to_truth(dem, dataset)}
 
 
+def stereo_row(path: Path, preset: str) -> dict:
+    """How much the training views' stereo says about heights (:mod:`lunar_satnerf.stereo`)."""
+    from lunar_satnerf.stereo import dataset_parallax
+
+    ds = load_dataset(path)
+    p = dataset_parallax(ds)
+    return {"preset": preset, "views": len(p.names), "gsd_m": ds.gsd_m, "best_pair": " / ".join(p.best_pair or ()),
+            "parallax_px_per_m": p.parallax_px_per_m, "metres_per_px": p.metres_per_px,
+            "gsd_per_px": p.metres_per_px / ds.gsd_m if ds.gsd_m else float("nan")}
+
+
 def held_out(field) -> dict:
     if not field.dataset.split_indices("test"):
         return {"test_psnr": float("nan"), "test_ssim": float("nan")}
@@ -357,6 +368,16 @@ def write_report(out: Path, data: dict) -> Path:
         lines += _table(thr, [("model", "model", "{}"), ("sampling", "sampling", "{}"),
                               ("samples_per_step", "samples/step", "{:d}"), ("s_per_step", "s/step", "{:.3f}"),
                               ("steps_per_s", "steps/s", "{:.2f}")]) + [""]
+    if data.get("stereo"):
+        lines += ["## How much the views' stereo says about heights", "",
+                  "Per preset, the training views' best pair (`lunar_satnerf.stereo`): the difference of their image "
+                  "motions per metre of height at the scene's centre, and the height change that moves them one "
+                  "pixel apart. Where that is several GSD, heights come from the shading and the anchors (depth "
+                  "supervision from LOLA), not from stereo.", ""]
+        lines += _table(sorted(data["stereo"], key=lambda r: r["preset"]),
+                        [("preset", "preset", "{}"), ("views", "training views", "{:d}"), ("gsd_m", "GSD (m)", "{:.3g}"),
+                         ("best_pair", "best pair", "{}"), ("parallax_px_per_m", "parallax (px per m)", "{:.3g}"),
+                         ("metres_per_px", "m of height per px", "{:.3g}"), ("gsd_per_px", "GSD per px", "{:.2f}")]) + [""]
     if acc:
         lines += ["## Accuracy against training time", "",
                   "DEM minus the simulated truth on the default grid (3 x GSD posting); the L1 plane is the "
@@ -468,6 +489,7 @@ def main(argv=None) -> int:
                                          "threads": args.threads, "clock": args.clock, "argv": sys.argv[1:]})
         for preset in [p for p in args.presets.split(",") if p]:
             path = simulate_preset(preset, args.data, args.views, args.size, args.seed)
+            save_rows(args.rows, f"stereo__{preset}", stereo_row(path, preset))
             if not args.skip_throughput and preset == "large":
                 save_rows(args.rows, f"throughput__{tag}", throughput(path, models, args.throughput_steps, 0,
                                                                       args.clock))
@@ -488,6 +510,7 @@ def main(argv=None) -> int:
         shadow = [m for m in args.shadow_models.split(",") if m and m in models]
         if args.shadow_preset and shadow:
             path = simulate_preset(args.shadow_preset, args.data, args.views, args.size, args.seed)
+            save_rows(args.rows, f"stereo__{args.shadow_preset}", stereo_row(path, args.shadow_preset))
             save_rows(args.rows, f"shadow_free__{'_'.join(shadow)}",
                       shadow_free(path, args.shadow_preset, shadow, args.shadow_seconds, 0, args.clock))
     args.out.mkdir(parents=True, exist_ok=True)

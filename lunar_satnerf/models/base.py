@@ -107,6 +107,12 @@ class SceneInfo:
         key at all (real data, where shadows are the rule)."""
         return self.effects is None or "cast_shadows" in self.effects
 
+    @property
+    def has_scattered_light(self) -> bool:
+        """Whether light scattered by the terrain into the shadows is called for: declared
+        ``secondary_illumination``, or no ``effects`` key at all (real data)."""
+        return self.effects is None or "secondary_illumination" in self.effects
+
     def to_dict(self) -> dict:
         """Plain values (the dataset itself is not kept)."""
         return {"normalization": self.normalization.to_dict(), "n_images": int(self.n_images),

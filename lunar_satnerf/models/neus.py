@@ -37,7 +37,9 @@ default): a schedule shrinks the width from ``width_start_gsd`` to ``width_end_g
 
 **NeUDF** (``model="neudf"``; Liu et al. 2023). The unsigned distance is the smooth absolute
 value ``u = sqrt(g^2 + e^2) - e`` of the same residual network ``g`` (``e`` = ``udf_epsilon_gsd``
-GSD): ``u >= 0`` with ``u = 0`` on the surface, where its gradient vanishes, as a UDF's does.
+GSD, 0.5 by default): ``u >= 0`` with ``u = 0`` on the surface, where its gradient vanishes, as a
+UDF's does; within ``e`` of the zero set ``u`` is the parabola ``g^2 / 2e``, so the kink of ``|g|``
+that the images cannot place is smoothed over half a GSD.
 NeUDF replaces the sigmoid by an inverse-proportional map of ``[0, inf)`` onto ``[0, 1)``,
 ``Psi_s(u) = s u / (1 + s u)``, whose opaque density makes the transmittance fall to 0 at the
 zero set and whose weight ``-dPsi_s / dt`` peaks there (unbiased, occlusion-aware) without an
@@ -167,8 +169,10 @@ class DistanceOptions(DensityOptions):
     width_max_gsd: float = option_field(20.0, "largest logistic width (the other clamp of s), GSD", gt=0)
     eikonal_weight: float = option_field(0.1, "weight of the eikonal loss mean((|grad f| - 1)^2)", ge=0)
     eikonal_points: int = option_field(1024, "points per step the eikonal loss is evaluated at", ge=2)
-    udf_epsilon_gsd: float = option_field(0.05, "neudf: smoothing e of the unsigned distance sqrt(g^2 + e^2) - e, "
-                                                "GSD", gt=0)
+    # at 0.05 GSD the UDF's kink at the zero set left metre-high blobs between the anchors: on
+    # `large` (120 CPU-s) NMAD 1.71 m at 0.05, 0.98 m at 0.5, 1.23 m at 1.0 (docs/benchmarks/field.md)
+    udf_epsilon_gsd: float = option_field(0.5, "neudf: smoothing e of the unsigned distance sqrt(g^2 + e^2) - e, "
+                                               "GSD", gt=0)
     normal_consistency_weight: float = option_field(0.05, "neudf: weight of the normal-consistency term", ge=0)
     zero_set_weight: float = option_field(0.05, "weight of the anchors-on-the-zero-set loss (f = 0 at LOLA shots "
                                                 "and tie points)", ge=0)

@@ -70,13 +70,16 @@ def _resolve(path: str):
 #: the configuration every density and distance model starts from on this project's CPUs:
 #: a planar (east, north) grid + the model's own point encoding into a 2 x 64 MLP, the proposal
 #: sampler with 16 samples per ray, lunar-Lambert shading from one density normal per ray, and
-#: the distortion loss (docs/benchmarks/field.md measures it against the seed's architectures,
-#: :data:`SEED_ARCHITECTURE`)
+#: a light distortion loss (docs/benchmarks/field.md measures it against the seed's architectures,
+#: :data:`SEED_ARCHITECTURE`). The distortion weight is 0.003: at 0.01 the DEM sank below the
+#: truth as training went on (NeRF-RFF on `large`, bias -2.7 m and 0.51 GSD MAE at 600 CPU-s;
+#: 0.37 GSD at 0.003), and without it the density spreads above the surface (NeRF-PE at 120 s:
+#: bias +1.25 m, NMAD 1.70 m, against 1.01 m at 0.003 and 1.06 m at 0.01)
 FAST_DENSITY = MappingProxyType({
     "kind": "planar", "planar_levels": 8, "planar_base_resolution": 4, "planar_max_resolution": 512,
     "grid_lr_scale": 1.0, "ground_cells": 8, "hidden": 64, "layers": 2,
     "feature_dim": 16, "head_hidden": 32, "batch_rays": 1024, "sampler": "proposal", "n_samples": 16,
-    "shading": "lunar-lambert", "normal_step_gsd": 0.5, "lr": 1e-2, "lr_final": 1e-3, "distortion_weight": 0.01,
+    "shading": "lunar-lambert", "normal_step_gsd": 0.5, "lr": 1e-2, "lr_final": 1e-3, "distortion_weight": 0.003,
     "ground_prior": 100.0,
 })
 
@@ -113,8 +116,11 @@ MODELS: Mapping[str, ModelSpec] = MappingProxyType({
         "lunar_satnerf.models.nerf:build_nerf",
         defaults=_density("rff", rff_features=32, rff_sigma=1.0, photometric_loss="cauchy", cauchy_scale=0.1),
         description="NeRF with Gaussian random Fourier features (sigma = 1) of the point, beside a planar grid"),
+    # Gaussian activations keep the stronger distortion loss: on `large` (120 CPU-s) NMAD 0.87 m
+    # at 0.01 against 1.46 m at the family's 0.003
     "gaussnerf": ModelSpec(
-        "lunar_satnerf.models.nerf:build_nerf", defaults=_density("none", activation="gaussian"),
+        "lunar_satnerf.models.nerf:build_nerf",
+        defaults=_density("none", activation="gaussian", distortion_weight=0.01),
         description="NeRF without a frequency encoding of the point, Gaussian activations (GARF)"),
     "snerf": ModelSpec(
         "lunar_satnerf.models.snerf:build_snerf", defaults=_density("pe", pe_frequencies=6, solar_weight=0.0),

@@ -272,9 +272,7 @@ class SurfaceField(FieldModel):
         self.use_exposure = opts.exposure == "on" or (opts.exposure == "auto" and scene.effects is None)
         self.log_gain = nn.Parameter(torch.zeros(n), requires_grad=self.use_exposure)
         self.offset = nn.Parameter(torch.zeros(n), requires_grad=self.use_exposure)
-        eff = scene.effects
-        self.use_ambient = opts.ambient_mode == "bounce" or (
-            opts.ambient_mode == "auto" and (eff is None or "secondary_illumination" in eff))
+        self.use_ambient = opts.ambient_mode == "bounce" or (opts.ambient_mode == "auto" and scene.has_scattered_light)
         self.use_shadows = scene.has_cast_shadows
         train = list(scene.train_images) or list(range(n))
         elev = torch.asin(scene.sun[train, 2].double().clamp(-1, 1))

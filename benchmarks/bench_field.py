@@ -511,7 +511,7 @@ def main(argv=None) -> int:
         if args.shadow_preset and shadow:
             path = simulate_preset(args.shadow_preset, args.data, args.views, args.size, args.seed)
             save_rows(args.rows, f"stereo__{args.shadow_preset}", stereo_row(path, args.shadow_preset))
-            save_rows(args.rows, f"shadow_free__{'_'.join(shadow)}",
+            save_rows(args.rows, f"shadow_free__{'_'.join(shadow)}_{args.shadow_seconds:.0f}",
                       shadow_free(path, args.shadow_preset, shadow, args.shadow_seconds, 0, args.clock))
     args.out.mkdir(parents=True, exist_ok=True)
     report = write_report(args.out, load_rows(args.rows))

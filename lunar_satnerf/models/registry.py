@@ -117,10 +117,13 @@ MODELS: Mapping[str, ModelSpec] = MappingProxyType({
         defaults=_density("rff", rff_features=32, rff_sigma=1.0, photometric_loss="cauchy", cauchy_scale=0.1),
         description="NeRF with Gaussian random Fourier features (sigma = 1) of the point, beside a planar grid"),
     # Gaussian activations keep the stronger distortion loss: on `large` (120 CPU-s) NMAD 0.87 m
-    # at 0.01 against 1.46 m at the family's 0.003
+    # at 0.01 against 1.46 m at the family's 0.003. They also want a third of the family's
+    # learning rate: at 1e-2 -> 1e-3 the field diverged past two minutes (NMAD 1.00 m at 60 s,
+    # 3.99 m at 300 s, 6.23 m at 600 s of one 600-s run); at 3e-3 -> 3e-4 its NMAD stayed at
+    # 0.96-1.01 m from 60 to 300 s of a 300-s run
     "gaussnerf": ModelSpec(
         "lunar_satnerf.models.nerf:build_nerf",
-        defaults=_density("none", activation="gaussian", distortion_weight=0.01),
+        defaults=_density("none", activation="gaussian", distortion_weight=0.01, lr=3e-3, lr_final=3e-4),
         description="NeRF without a frequency encoding of the point, Gaussian activations (GARF)"),
     "snerf": ModelSpec(
         "lunar_satnerf.models.snerf:build_snerf", defaults=_density("pe", pe_frequencies=6, solar_weight=0.0),
@@ -135,6 +138,10 @@ MODELS: Mapping[str, ModelSpec] = MappingProxyType({
         # 2.6-3.4 m / 1.9-2.6 m; docs/benchmarks/field.md)
         defaults=_density("pe", pe_frequencies=6, solar_weight=0.0, width_start_gsd=2.0),
         description="NeuS: signed distance, logistic S-density, eikonal, plane start at the LOLA datum"),
+    # NeUDF keeps the family's learning rate although it degrades past two minutes on `large`
+    # (NMAD 1.53 / 2.91 / 3.62 m at 60 / 300 / 600 s of one 600-s run): at 3e-3 -> 3e-4 a 600-s
+    # run ended at 0.21 GSD (NMAD 1.48 m), but a 120-s run on `small` at 1.18 GSD (0.39 at 1e-2),
+    # and 5e-3 gave 1.07 GSD there (docs/benchmarks/field.md, one-off runs)
     "neudf": ModelSpec(
         "lunar_satnerf.models.neus:build_neudf", options=_DISTANCE_OPTIONS,
         defaults=_density("pe", pe_frequencies=6, solar_weight=0.0, depth_weight=0.0, width_end_gsd=0.2),

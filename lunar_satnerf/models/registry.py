@@ -119,8 +119,8 @@ MODELS: Mapping[str, ModelSpec] = MappingProxyType({
     # Gaussian activations keep the stronger distortion loss: on `large` (120 CPU-s) NMAD 0.87 m
     # at 0.01 against 1.46 m at the family's 0.003. They also want a third of the family's
     # learning rate: at 1e-2 -> 1e-3 the field diverged past two minutes (NMAD 1.00 m at 60 s,
-    # 3.99 m at 300 s, 6.23 m at 600 s of one 600-s run); at 3e-3 -> 3e-4 its NMAD stayed at
-    # 0.96-1.01 m from 60 to 300 s of a 300-s run
+    # 3.99 m at 300 s, 6.23 m at 600 s of one 600-s run); at 3e-3 -> 3e-4 its NMAD stays at
+    # 0.95-1.05 m from 60 to 600 s (docs/benchmarks/field.md)
     "gaussnerf": ModelSpec(
         "lunar_satnerf.models.nerf:build_nerf",
         defaults=_density("none", activation="gaussian", distortion_weight=0.01, lr=3e-3, lr_final=3e-4),
@@ -141,7 +141,7 @@ MODELS: Mapping[str, ModelSpec] = MappingProxyType({
     # NeUDF keeps the family's learning rate although it degrades past two minutes on `large`
     # (NMAD 1.53 / 2.91 / 3.62 m at 60 / 300 / 600 s of one 600-s run): at 3e-3 -> 3e-4 a 600-s
     # run ended at 0.21 GSD (NMAD 1.48 m), but a 120-s run on `small` at 1.18 GSD (0.39 at 1e-2),
-    # and 5e-3 gave 1.07 GSD there (docs/benchmarks/field.md, one-off runs)
+    # and 5e-3 gave 1.07 GSD there (one-off runs of benchmarks/bench_field.py's run_one)
     "neudf": ModelSpec(
         "lunar_satnerf.models.neus:build_neudf", options=_DISTANCE_OPTIONS,
         defaults=_density("pe", pe_frequencies=6, solar_weight=0.0, depth_weight=0.0, width_end_gsd=0.2),

@@ -143,6 +143,8 @@ class TrainConfig:
     lr: float = _f(5e-3, "peak learning rate of Adam", gt=0)
     lr_final: float = _f(5e-4, "learning rate at the last step (exponential decay from lr)", gt=0)
     lr_warmup: int = _f(50, "steps of linear learning-rate warm-up", ge=0)
+    lr_decay_steps: int = _f(0, "steps over which the learning rate decays from lr to lr_final, then on at the "
+                                "same rate to lr_final^2 / lr at twice as many (0: over the budget)", ge=0)
     grid_lr_scale: float = _f(4.0, "learning-rate multiplier of grid-encoding tables", gt=0)
     adam_eps: float = _f(1e-12, "epsilon of Adam (small, as grid tables need)", gt=0)
     grad_clip: float = _f(0.0, "clip the gradient norm to this value (0: off)", ge=0)

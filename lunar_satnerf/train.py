@@ -9,6 +9,10 @@ the occupancy refreshes), renders them, and takes one Adam step on the model's p
 plus its auxiliary terms (and the distortion loss, when ``distortion_weight`` > 0). The learning rate warms up linearly for ``lr_warmup`` steps and then
 decays exponentially from ``lr`` to ``lr_final`` over the budget: ``lr(p) = lr (lr_final /
 lr)^p`` with ``p`` the share of the budget used, ``max(step / iters, seconds / max_seconds)``.
+With ``lr_decay_steps = S > 0`` the decay follows the steps instead, whatever the budget:
+``p = min(step / S, 2)``, so a long run does not keep a high rate for longer than a short one
+(on `large`, 600 CPU-s, S the steps of a 120-s run: NeRF-RFF 0.26 GSD and S-NeRF 0.25 GSD
+against 0.36 and 0.34 GSD with the decay over the budget, whose DEM sank 1.5-1.7 m).
 
 Budgets: ``iters`` (steps) and ``max_seconds`` (training time, not counting callbacks,
 checkpoint writes and evaluation); with both, whichever ends first; with neither, the quality
@@ -87,7 +91,10 @@ CLOCKS = MappingProxyType({"wall": time.perf_counter, "cpu": time.process_time})
 def learning_rate(cfg, step: int, progress: float) -> float:
     """Learning rate at ``step`` with ``progress`` of the budget used (see the module docstring)."""
     tc = cfg.train
-    p = min(max(progress, 0.0), 1.0)
+    if tc.lr_decay_steps > 0:
+        p = min(step / tc.lr_decay_steps, 2.0)
+    else:
+        p = min(max(progress, 0.0), 1.0)
     lr = tc.lr * (tc.lr_final / tc.lr) ** p
     if tc.lr_warmup > 0 and step < tc.lr_warmup:
         lr *= (step + 1) / tc.lr_warmup

@@ -237,3 +237,28 @@ def test_a_second_ctrl_c_interrupts_at_once(tiny_dataset, tiny, tmp_path):
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_a_step_horizon_decays_the_learning_rate_whatever_the_budget():
+    from lunar_satnerf.config import make_config
+    from lunar_satnerf.train import learning_rate
+
+    cfg = make_config("rff", lr=1e-2, lr_final=1e-3, lr_warmup=0, lr_decay_steps=100)
+    # hand-worked: lr (lr_final / lr) ** min(step / 100, 2), the budget's progress ignored
+    for step, progress, expect in ((0, 0.9, 1e-2), (50, 0.0, 1e-2 * 0.1 ** 0.5), (100, 0.01, 1e-3),
+                                   (150, 1.0, 1e-2 * 0.1 ** 1.5), (200, 0.3, 1e-4), (10_000, 1.0, 1e-4)):
+        assert learning_rate(cfg, step, progress) == pytest.approx(expect, rel=1e-12)
+    # 0 (the default) keeps the decay over the budget
+    over_budget = make_config("rff", lr=1e-2, lr_final=1e-3, lr_warmup=0)
+    assert over_budget.train.lr_decay_steps == 0
+    assert learning_rate(over_budget, 10_000, 0.5) == pytest.approx(1e-2 * 0.1 ** 0.5, rel=1e-12)
+    assert learning_rate(over_budget, 0, 1.0) == pytest.approx(1e-3, rel=1e-12)
+    with pytest.raises(ConfigError, match="lr_decay_steps"):
+        make_config("rff", lr_decay_steps=-1)
+
+
+def test_train_field_follows_the_step_horizon(tiny_dataset, tiny):
+    field = train_field(tiny_dataset, "rff", iters=40, progress=False, **dict(tiny, lr=1e-2, lr_final=1e-3,
+                                                                             lr_warmup=0, lr_decay_steps=10))
+    # past twice the horizon the rate is lr_final^2 / lr, not the budget's lr_final
+    assert field.history[-1]["lr"] == pytest.approx(1e-4, rel=1e-6)

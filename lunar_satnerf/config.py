@@ -34,6 +34,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -336,7 +337,8 @@ def _coerce(f: dataclasses.Field, value):
             raise ConfigError(f"option {f.name!r} wants true or false, got {value!r}")
         return value
     if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or int(value) != value:
             raise ConfigError(f"option {f.name!r} wants an integer, got {value!r}")
         return int(value)
     if isinstance(default, float):

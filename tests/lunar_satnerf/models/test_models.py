@@ -156,6 +156,9 @@ def test_config_overrides_types_and_round_trip():
         make_config("nerf", hiden=3)
     with pytest.raises(ConfigError, match="wants an integer"):
         make_config("nerf", hidden=3.5)
+    for bad in (float("nan"), float("inf")):  # not a bare ValueError from int()
+        with pytest.raises(ConfigError, match="wants an integer"):
+            make_config("nerf", iters=bad)
     with pytest.raises(ConfigError, match="must be one of"):
         make_config("nerf", shading="phong")
     with pytest.raises(ConfigError, match="must be >= 1"):

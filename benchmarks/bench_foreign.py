@@ -199,7 +199,37 @@ def run_build(band: str, ds_dir: Path, budget: str, cache: Path, threads: int | 
            "model": report["config"]["model"], "quality": report["config"]["quality"],
            "photometry": report.get("photometry"), "altimetry": _lola_summary(report)}
     row.update(score(ds_dir, out / "dem.tif"))
+    row.update(albedo_score(ds_dir, out / "albedo.tif"))
     return row
+
+
+def albedo_score(ds_dir: Path, albedo_path: Path) -> dict:
+    """The recovered albedo against the truth's: the median ratio recovered / truth on the cells
+    in shadow in every view (lit by scattered light alone) and on the cells lit in every view,
+    and the first over the second (1: the shadowed ground's albedo is as right as the lit one's;
+    the albedo's unit is the model's own, so only the ratio of ratios is meaningful)."""
+    from dem import read_dem
+    from lunar_satnerf.dataset import load_dataset
+
+    ds = load_dataset(ds_dir)
+    if not albedo_path.is_file() or ds.truth.get("albedo") is None:
+        return {}
+    rec = read_dem(albedo_path)
+    lon, lat = rec.grid.lonlat()
+    truth = read_dem(ds.truth["albedo"]).sample(lon, lat)
+    frac = read_dem(ds.truth["shadow_fraction"]).sample(lon, lat)
+    half_view = 0.5 / len(ds.images)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = rec.heights / truth
+    ok = np.isfinite(ratio)
+    out = {}
+    for name, mask in (("floor", frac > 1.0 - half_view), ("lit", frac < half_view)):
+        sel = ratio[mask & ok]
+        out[f"albedo_{name}_cells"] = int(sel.size)
+        out[f"albedo_{name}_ratio"] = float(np.median(sel)) if sel.size else None
+    f, lit = out["albedo_floor_ratio"], out["albedo_lit_ratio"]
+    out["albedo_floor_over_lit"] = f / lit if f is not None and lit else None
+    return out
 
 
 def _lola_summary(report: dict) -> dict | None:
@@ -285,8 +315,33 @@ def write_report(rows: list, path: Path) -> None:
                       f"n {a.get('n')}, median {_fmt(a.get('median'))} m, NMAD {_fmt(a.get('nmad'))} m, "
                       f"RMSE {_fmt(a.get('rmse'))} m" + _anchored_lola(a.get("anchor_shots")) + ".", ""]
     lines += _edge_table(latest)
+    lines += _albedo_table(latest)
     lines += _budget_choice(latest, make_config("surface").train.iters)
     path.write_text("\n".join(lines) + "\n")
+
+
+def _albedo_table(latest: dict) -> list:
+    """The default builds' albedo on ground that only scattered light reaches, against the lit
+    ground's (:func:`albedo_score`), with the images' learned exposure offsets."""
+    rows = [latest[(band, "default")] for band in SUNS
+            if (band, "default") in latest and latest[(band, "default")].get("albedo_lit_cells")]
+    if not rows:
+        return []
+    out = ["## Albedo where only scattered light reaches (default budget)", "",
+           "Median of the recovered albedo over the truth's on the cells in shadow in every view (`floor`) and on "
+           "those lit in every view (`lit`); `floor / lit` is 1 where the shadowed ground's albedo is as right as "
+           "the lit ground's (the recovered albedo's unit is the model's own). `offsets`: the learned per-image "
+           "exposure offsets (I/F; each at most its image's dark level, the darkest pixel in a thousand).", "",
+           "| scene | floor cells | floor ratio | lit cells | lit ratio | floor / lit | offsets I/F |",
+           "|---|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        exp = (r.get("photometry") or {}).get("exposure") or {}
+        offs = exp.get("offset_if")
+        offs = "-" if not exp.get("learned") or offs is None else ", ".join(f"{v:.1e}" for v in offs)
+        out.append(f"| {r['scene']} | {r.get('albedo_floor_cells', 0)} | {_fmt(r.get('albedo_floor_ratio'))} | "
+                   f"{r['albedo_lit_cells']} | {_fmt(r.get('albedo_lit_ratio'))} | "
+                   f"{_fmt(r.get('albedo_floor_over_lit'))} | {offs} |")
+    return out + [""]
 
 
 def _anchored_lola(b: dict | None) -> str:
@@ -395,7 +450,9 @@ def main(argv=None) -> None:
                 continue
             seen.add((r["scene"], r["budget"]))
             build_dir = cache / "builds" / f"{r['scene']}_{r['budget']}"
-            r.update(score(dataset(r["scene"], specs[r["scene"]], cache), build_dir / "dem.tif"))
+            ds_dir = dataset(r["scene"], specs[r["scene"]], cache)
+            r.update(score(ds_dir, build_dir / "dem.tif"))
+            r.update(albedo_score(ds_dir, build_dir / "albedo.tif"))
             r["altimetry"] = _lola_summary(json.loads((build_dir / "report.json").read_text()))
             r["rescored"] = datetime.datetime.now().isoformat(timespec="seconds")
         _save_rows(rows_path, rows)

@@ -733,12 +733,15 @@ class _TrainingLog:
 
 
 def _photometry(trained, ds: Dataset) -> dict:
-    """The reflectance model the field renders with and its parameters (learned or fixed), and
-    the one the dataset declares, if any."""
+    """The reflectance model the field renders with and its parameters (learned or fixed), the
+    one the dataset declares, if any, and the per-image exposure (gain, offset) where learned."""
     rep = dict(trained.model.photometry_report or {})
     if not rep:
         rep = {"model": "learned radiance (no reflectance model)"}
     rep["dataset_declares"] = ds.reflectance
+    exposure = getattr(trained.model, "exposure_report", None)
+    if exposure is not None:
+        rep["exposure"] = exposure
     return json_ready(rep)
 
 

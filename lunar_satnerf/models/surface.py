@@ -81,7 +81,7 @@ from ..surface.shading import direct_reflectance, surface_normal
 from ..surface.visibility import SUN_ANGULAR_RADIUS_DEG, find_horizon, horizon_distances, sun_visibility
 from ..anchors import ANCHOR_NAMES, check_anchor_names
 from ..surface.preparation import (control_height_anchors, estimate_albedo, lola_height_anchors, median_phase, noise_weights,
-                                   saturation_levels, tiepoint_height_anchors)
+                                   dark_levels, saturation_levels, tiepoint_height_anchors)
 from .base import FieldModel, LossContext, SceneInfo
 
 __all__ = ["SurfaceOptions", "SurfaceField", "build_surface", "ANCHOR_NAMES"]
@@ -272,6 +272,8 @@ class SurfaceField(FieldModel):
         self.use_exposure = opts.exposure == "on" or (opts.exposure == "auto" and scene.effects is None)
         self.log_gain = nn.Parameter(torch.zeros(n), requires_grad=self.use_exposure)
         self.offset = nn.Parameter(torch.zeros(n), requires_grad=self.use_exposure)
+        # each image's offset is at most its dark level (surface.preparation.dark_levels; inf: free)
+        self.register_buffer("offset_max", torch.full((n,), math.inf))
         self.use_ambient = opts.ambient_mode == "bounce" or (opts.ambient_mode == "auto" and scene.has_scattered_light)
         self.use_shadows = scene.has_cast_shadows
         train = list(scene.train_images) or list(range(n))
@@ -315,6 +317,9 @@ class SurfaceField(FieldModel):
         """Before each training step: the step (refresh schedule) and the budget share used."""
         self._step = int(step)
         self.set_progress(progress)
+        if self.use_exposure:  # projected: an offset pushed past its bound can come back
+            with torch.no_grad():
+                self.offset.copy_(torch.minimum(self.offset, self.offset_max.to(self.offset.dtype)))
 
     def _schedule(self) -> float:
         """Fraction of the annealing done (1 after the coarse-to-fine span)."""
@@ -471,7 +476,7 @@ class SurfaceField(FieldModel):
         rad = albedo * light
         if self.use_exposure:
             g = self.log_gain - self.log_gain.mean()
-            rad = rad * torch.exp(g)[image] + self.offset[image]
+            rad = rad * torch.exp(g)[image] + self.exposure_offsets()[image]
         return rad, albedo
 
     def render_rays(self, rays, sampling=None, *, train: bool = False, generator=None, occupancy=None,
@@ -700,6 +705,23 @@ class SurfaceField(FieldModel):
         params = dict(photometry.HAPKE_DEFAULTS) if self.reflectance == "hapke" else {}
         return {"model": self.reflectance, "learned": False, "parameters": params}
 
+    def exposure_offsets(self) -> torch.Tensor:
+        """Each image's exposure offset ``(n,)`` (normalised intensity), at most its dark level."""
+        return torch.minimum(self.offset, self.offset_max.to(self.offset.dtype))
+
+    @property
+    def exposure_report(self) -> dict:
+        """Whether per-image gain and offset are learned and, if so, their values: gain, offset
+        and its bound (the image's dark level) in I/F."""
+        if not self.use_exposure:
+            return {"learned": False}
+        scale = float(self.scene.intensity_scale)
+        g = (self.log_gain - self.log_gain.mean()).detach().exp().double().numpy()
+        off = self.exposure_offsets().detach().double().numpy() * scale
+        cap = self.offset_max.detach().double().numpy() * scale
+        return {"learned": True, "gain": [float(v) for v in g], "offset_if": [float(v) for v in off],
+                "offset_max_if": [float(v) if math.isfinite(v) else None for v in cap]}
+
     # ---- anchors and products -------------------------------------------------------------
     def _track_terms(self, anchors) -> dict:
         """The per-track offsets and their prior for :meth:`HeightAnchors.loss` of ``anchors``."""
@@ -880,6 +902,7 @@ class SurfaceField(FieldModel):
                 else:
                     self.albedo_net = FeatureField(self.bounds, shapes, features=self.opts.albedo_features,
                                                    hidden=self.opts.albedo_hidden, seed=self.config.seed)
+        state_dict.setdefault(f"{prefix}offset_max", torch.full_like(self.offset_max, math.inf))  # saved before the bound
         akey = f"{prefix}albedo_max"
         if akey not in state_dict:  # saved before the bound was a buffer: the fixed bound of then
             state_dict[akey] = torch.tensor(4.0)
@@ -938,6 +961,8 @@ def build_surface(config, scene: SceneInfo) -> SurfaceField:
     model = SurfaceField(config, scene, gsd_m=float(ds.gsd_m), anchors=built, albedo_init=a0, anchor_info=info,
                          footprint=fp, phase_ref_deg=median_phase(ds, scene))
     model.saturation.copy_(torch.as_tensor(saturation_levels(ds, scene), dtype=torch.float32))
+    if model.use_exposure:
+        model.offset_max.copy_(torch.as_tensor(dark_levels(ds, scene), dtype=torch.float32))
     model.image_weight.copy_(torch.as_tensor(noise_weights(ds, scene, max(opts.noise_weight_max, 1.0)),
                                              dtype=torch.float32))
     # the datum: LOLA's median height where present, else the tie points', else the slab's middle

@@ -6,8 +6,9 @@ while it trains:
 * height anchors from LOLA shots, triangulated tie points and control heights
   (:func:`lola_height_anchors`, :func:`tiepoint_height_anchors`, :func:`control_height_anchors`;
   :mod:`lunar_satnerf.surface.anchors`);
-* each image's saturation level (:func:`saturation_levels`) and inverse-noise weight
-  (:func:`noise_weights`, Immerkaer's 1996 noise estimator);
+* each image's saturation level (:func:`saturation_levels`), inverse-noise weight
+  (:func:`noise_weights`, Immerkaer's 1996 noise estimator) and dark level, the most its
+  exposure offset may be (:func:`dark_levels`);
 * a starting albedo (:func:`estimate_albedo`);
 * the training views' median phase angle (:func:`median_phase`), the reference of the learned
   photometric function.
@@ -23,7 +24,8 @@ from ..models.base import SceneInfo
 from .anchors import control_anchors, dataset_altimetry_shots, lola_anchors, tiepoint_anchors
 
 __all__ = ["lola_height_anchors", "tiepoint_height_anchors", "control_height_anchors", "saturation_levels", "noise_weights",
-           "estimate_albedo", "median_phase", "SATURATION_BITS", "SATURATED_SHARE", "IMMERKAER_MASK"]
+           "dark_levels", "estimate_albedo", "median_phase", "SATURATION_BITS", "SATURATED_SHARE", "IMMERKAER_MASK",
+           "DARK_PERCENTILE"]
 
 #: bit depths whose full-scale count 2^k - 1 marks a saturated DN
 SATURATION_BITS = range(8, 17)
@@ -35,6 +37,8 @@ IMMERKAER_MASK = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]
 NOISE_MIN_PIXELS = 100
 #: the noise is measured on pixels at or below this percentile (texture is weakest there)
 NOISE_DARK_PERCENTILE = 50
+#: an image's dark level is this percentile of its pixels (its darkest one in a thousand)
+DARK_PERCENTILE = 0.1
 #: a training view whose flat-ground reflectance is below this says nothing of the albedo
 ALBEDO_MIN_REFLECTANCE = 1e-3
 #: the starting albedo (normalised intensity) when no view can estimate it
@@ -151,6 +155,31 @@ def noise_weights(dataset, scene: SceneInfo, cap: float) -> np.ndarray:
         ref = np.max(sig[good])
         w[good] = (ref / sig[good]) ** 2
     return np.clip(w, 1.0, cap)
+
+
+def dark_levels(dataset, scene: SceneInfo) -> np.ndarray:
+    """Per image, its dark level in normalised intensity: the :data:`DARK_PERCENTILE` percentile
+    of its finite pixels (inf for images it does not train on, and for an image without finite
+    pixels).
+
+    It is the upper bound of the image's exposure offset. An offset adds the same value to every
+    pixel, so it can be no brighter than the image's darkest pixels; free, it takes the faint
+    light that terrain scatters into shadow as a constant and leaves the shadowed ground no
+    albedo. Measured on the Mitsuba scene of Hadley Rille at 5-12 deg (benchmarks/bench_foreign.py),
+    whose renders have no offset: free offsets of 1e-4 to 1e-3 I/F (the scattered light's level)
+    left the rille's shadowed floor 0.03x the albedo that the lit ground got; with none, 1.18x.
+    With sensor noise of sigma the bound lies a few sigma below a real offset, and the shadows'
+    albedo carries the difference.
+    """
+    from ..imagestats import sampled_image
+
+    out = np.full(scene.n_images, np.inf)
+    for i in scene.train_images:
+        img = sampled_image(dataset.images[i])  # the whole image up to 4 Mpx, else every k-th row and column
+        ok = np.isfinite(img)
+        if ok.any():
+            out[i] = float(np.percentile(img[ok], DARK_PERCENTILE)) / float(scene.intensity_scale)
+    return out
 
 
 def estimate_albedo(dataset, scene: SceneInfo, reflectance: str) -> float:

@@ -20,7 +20,9 @@ visible fraction of the finite solar disc from marching the height field toward 
 (:mod:`lunar_satnerf.surface.visibility`); ``G_j`` the irradiance vector of the light scattered
 by the sunlit terrain (times ``R(1, 1, 0)``), so that the scattered light a surface element
 receives depends on its own (differentiable) normal; ``g_j``, ``o_j`` an optional per-image
-gain and offset (exposure). There is no sun-conditioned free shading head.
+gain and offset (exposure), the offset no brighter than the image's darkest pixels
+(:func:`~lunar_satnerf.surface.preparation.dark_levels`), so that it cannot take the light
+scattered into shadow for a constant. There is no sun-conditioned free shading head.
 
 **Data term.** Squared error weighted per image by its inverse noise variance (relative to the
 noisiest image, capped): a long exposure, whose shadows hold the faint scattered light, counts

@@ -165,11 +165,11 @@ def dark_levels(dataset, scene: SceneInfo) -> np.ndarray:
     It is the upper bound of the image's exposure offset. An offset adds the same value to every
     pixel, so it can be no brighter than the image's darkest pixels; free, it takes the faint
     light that terrain scatters into shadow as a constant and leaves the shadowed ground no
-    albedo. Measured on the Mitsuba scene of Hadley Rille at 5-12 deg (benchmarks/bench_foreign.py),
-    whose renders have no offset: free offsets of 1e-4 to 1e-3 I/F (the scattered light's level)
-    left the rille's shadowed floor 0.03x the albedo that the lit ground got; with none, 1.18x.
-    With sensor noise of sigma the bound lies a few sigma below a real offset, and the shadows'
-    albedo carries the difference.
+    albedo. Measured on the Mitsuba scene of Hadley Rille at 5-12 deg (benchmarks/bench_foreign.py,
+    default build), whose renders have no offset: free offsets of 1e-4 to 1e-3 I/F (the scattered
+    light's level) left the ground in shadow in every view 0.02x the albedo (recovered / truth)
+    of the lit ground; bounded (every dark level 0 there), 1.44x. With sensor noise of sigma the
+    bound lies a few sigma below a real offset, and the shadows' albedo carries the difference.
     """
     from ..imagestats import sampled_image
 

@@ -26,14 +26,14 @@ def test_dark_level_is_the_darkest_pixel_in_a_thousand_in_normalised_units(tmp_p
     ds = load_dataset(root)
     rng = np.random.default_rng(3)
     vals = rng.uniform(0.02, 0.5, (40, 40))
-    vals[:4, :] = 0.004  # a shadow: 10 % of the pixels
+    vals[:4, :] = -0.004  # a shadow (10 % of the pixels) whose dark current was over-subtracted
     vals[5, 7] = np.nan  # an invalid pixel is not counted
     write_image(ds.images[1].image, vals.astype(np.float32))
     scene = SceneInfo(normalization=None, n_images=3, sun=torch.zeros(3, 3), train_images=(0, 1), intensity_scale=0.5)
     levels = dark_levels(load_dataset(root), scene)
     stored = read_image(ds.images[1].image).astype(np.float64)
     assert levels[1] == pytest.approx(np.percentile(stored[np.isfinite(stored)], DARK_PERCENTILE) / 0.5, rel=1e-12)
-    assert levels[1] == pytest.approx(0.008, rel=1e-6)  # the shadow's 0.004, in units of the scale 0.5
+    assert levels[1] == pytest.approx(-0.008, rel=1e-6)  # the shadow's -0.004, in units of the scale 0.5
     img0 = read_image(ds.images[0].image).astype(np.float64)
     assert levels[0] == pytest.approx(np.percentile(img0, DARK_PERCENTILE) / 0.5, rel=1e-12)
     assert math.isinf(levels[2])  # the test view trains no offset: unbounded

@@ -106,7 +106,13 @@ SMOKE_REFINE_SCENES = {
 }
 #: what each build does to the cameras first: (bundle_adjust, refine_poses); ``true`` trains on true_camera
 METHODS = {"true": (False, False), "biased": (False, False), "ba": (True, False), "refine": (False, True),
-           "ba+refine": (True, True)}
+           "ba+refine": (True, True), "refine-mean": (False, False), "refine-mean-x3": (False, False)}
+#: methods that refine with ``lunar-dem refine-poses --datum mean`` (the corrections together never
+#: translate the scene; LOLA moves it afterwards), chained this many times (each pass refines the
+#: previous pass's refined dataset with a fresh field), then build on the last one; measured on the
+#: done-when scenes only (``CHAINED_SCENES``)
+CHAINED = {"refine-mean": 1, "refine-mean-x3": 3}
+CHAINED_SCENES = ("large-dw", "polar-dw")
 #: the done-when thresholds: median camera error (px) and DEM MAE / MAE on the true cameras
 DONE_MEDIAN_PX = 0.5
 DONE_MAE_RATIO = {"large-dw": 1.25, "polar-dw": 1.5}
@@ -260,6 +266,7 @@ def refine_row(scene: dict, method: str, args, work: Path) -> dict:
     before = camera_errors(ds, Path(scene["dataset"])) if method != "true" else None
     t = time.perf_counter()
     try:  # the true-camera manifest points at the dataset's files, outside its own folder
+        data, chained_s, lola = chained_refinement(data, out, method, args)
         report = build(data, out, model=args.model, quality=args.quality, iters=args.iters, seed=args.seed,
                        bundle_adjust=ba, refine_poses=refine, overwrite=True, progress=False,
                        allow_outside_paths=True)
@@ -270,13 +277,39 @@ def refine_row(scene: dict, method: str, args, work: Path) -> dict:
     truth, tm = report["truth"], report["timings"]
     row.update(status="ok", camera_before=before, camera_after=after,
                mae_m=truth["mae"], nmad_m=truth["nmad"], bias_m=truth["mean"], mae_gsd=truth["mae_gsd"],
-               correction_s=tm.get("bundle_adjust", 0.0) + tm.get("refine_poses", 0.0), train_s=tm["train"],
-               total_s=tm["total"], wall_s=time.perf_counter() - t,
-               lola=(report.get("refine_poses") or {}).get("lola"),
+               correction_s=tm.get("bundle_adjust", 0.0) + tm.get("refine_poses", 0.0) + chained_s, train_s=tm["train"],
+               total_s=tm["total"] + chained_s, wall_s=time.perf_counter() - t,
+               lola=lola if method in CHAINED else (report.get("refine_poses") or {}).get("lola"),
                ba_inliers=(report.get("bundle_adjust") or {}).get("n_inliers"))
     if not args.keep_builds:
         shutil.rmtree(out, ignore_errors=True)
+        for k in range(CHAINED.get(method, 0)):
+            shutil.rmtree(_pass_dir(out, k + 1), ignore_errors=True)
     return row
+
+
+def _pass_dir(out: Path, k: int) -> Path:
+    """Where pass ``k`` of a chained refinement writes its refined dataset (beside the build)."""
+    return out.parent / f"{out.name}__pass{k}"
+
+
+def chained_refinement(data: Path, out: Path, method: str, args) -> tuple[Path, float, dict | None]:
+    """For a :data:`CHAINED` method: ``(last refined dataset, seconds, its LOLA alignment)`` after
+    that many ``refine_poses`` passes with the ``mean`` datum, each on the previous pass's output;
+    otherwise ``(data, 0, None)``."""
+    from lunar_satnerf.pointing import PoseOptions
+    from lunar_satnerf.refine import refine_poses
+
+    if method not in CHAINED:
+        return data, 0.0, None
+    seconds, lola = 0.0, None
+    for k in range(CHAINED[method]):
+        t = time.perf_counter()
+        res = refine_poses(data, _pass_dir(out, k + 1), poses=PoseOptions(datum="mean"), model=args.model,
+                           quality=args.quality, seed=args.seed, iters=args.iters, overwrite=True, progress=False)
+        seconds += time.perf_counter() - t
+        data, lola = res.dataset_dir, res.report.get("lola")
+    return data, seconds, lola
 
 
 def _git_commit() -> str | None:
@@ -345,7 +378,13 @@ def refine_lines(rows: list[dict], scenes: dict, meta: dict) -> list[str]:
              f"{meta['iters']} iterations, seed {meta['seed']}; a refinement trains with the same budget first.", "",
              "Camera error: against the simulator's `true_camera`, median / max pixels over a 21 x 21 ground grid "
              "(the median of the per-camera medians / the largest max), of the delivered cameras (before) and of "
-             "the cameras the build trained on (after). DEM: the build's `dem.tif` against the truth DEM.", "",
+             "the cameras the build trained on (after). DEM: the build's `dem.tif` against the truth DEM. "
+             "Methods: `true` and `biased` build on the true and the delivered cameras; `ba` adjusts on tie points, "
+             "`refine` is `build --refine-poses` (its defaults: the `lola` datum on these scenes), `ba+refine` both; "
+             "`refine-mean` refines with `--datum mean` (the corrections together never translate the scene; the "
+             "DEM's 3-D offset from LOLA is taken out of the cameras afterwards) and `refine-mean-x3` chains three "
+             "such refinements, each on the previous one's refined dataset with a fresh field (done-when scenes "
+             "only); both then build on the refined cameras, and their correction seconds are the refinements'.", "",
              "| scene | bias | suns (azimuth, deg) | method | camera before px | camera after px | DEM MAE m | "
              "DEM NMAD m | correction s | total s | note |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -359,7 +398,8 @@ def refine_lines(rows: list[dict], scenes: dict, meta: dict) -> list[str]:
                      f"{_px(r.get('camera_after'))} | {fmt_num(r.get('mae_m'))} | {fmt_num(r.get('nmad_m'))} | "
                      f"{fmt_num(r.get('correction_s'), 0)} | {fmt_num(r.get('total_s'), 0)} | {note} |")
     have = {(r["scene"], r["method"]) for r in rows}
-    missing = [f"{n} {m}" for n in REFINE_SCENES for m in METHODS if (n, m) not in have]
+    missing = [f"{n} {m}" for n in REFINE_SCENES for m in METHODS
+               if (n, m) not in have and (m not in CHAINED or n in CHAINED_SCENES)]
     if missing and not all(r["scene"] in SMOKE_REFINE_SCENES and r["scene"] not in REFINE_SCENES for r in rows):
         lines += ["", f"Not measured (no saved row): {', '.join(missing)}."]
     lines += [""] + done_when_lines(rows)

@@ -106,13 +106,16 @@ SMOKE_REFINE_SCENES = {
 }
 #: what each build does to the cameras first: (bundle_adjust, refine_poses); ``true`` trains on true_camera
 METHODS = {"true": (False, False), "biased": (False, False), "ba": (True, False), "refine": (False, True),
-           "ba+refine": (True, True), "refine-mean": (False, False), "refine-mean-x3": (False, False)}
-#: methods that refine with ``lunar-dem refine-poses --datum mean`` (the corrections together never
-#: translate the scene; LOLA moves it afterwards), chained this many times (each pass refines the
-#: previous pass's refined dataset with a fresh field), then build on the last one; measured on the
-#: done-when scenes only (``CHAINED_SCENES``)
-CHAINED = {"refine-mean": 1, "refine-mean-x3": 3}
-CHAINED_SCENES = ("large-dw", "polar-dw")
+           "ba+refine": (True, True), "refine-lola": (False, False), "refine-mean": (False, False),
+           "refine-mean-x3": (False, False)}
+#: methods that refine with other options than the defaults (``lunar-dem refine-poses --datum D
+#: --passes N``: PoseOptions, RefineOptions), then build on the refined dataset; measured on the
+#: done-when scenes only (``VARIANT_SCENES``). ``refine-lola`` is the default before the ``median``
+#: datum and the passes; the ``refine-mean`` rows were measured as chained ``refine-poses`` runs
+#: (commit 3067a74), which is what ``--passes`` does
+VARIANTS = {"refine-lola": ({"datum": "lola"}, {"passes": 1}), "refine-mean": ({"datum": "mean"}, {"passes": 1}),
+            "refine-mean-x3": ({"datum": "mean"}, {"passes": 3})}
+VARIANT_SCENES = ("large-dw", "polar-dw")
 #: the done-when thresholds: median camera error (px) and DEM MAE / MAE on the true cameras
 DONE_MEDIAN_PX = 0.5
 DONE_MAE_RATIO = {"large-dw": 1.25, "polar-dw": 1.5}
@@ -266,7 +269,7 @@ def refine_row(scene: dict, method: str, args, work: Path) -> dict:
     before = camera_errors(ds, Path(scene["dataset"])) if method != "true" else None
     t = time.perf_counter()
     try:  # the true-camera manifest points at the dataset's files, outside its own folder
-        data, chained_s, lola = chained_refinement(data, out, method, args)
+        data, variant_s, lola = variant_refinement(data, out, method, args)
         report = build(data, out, model=args.model, quality=args.quality, iters=args.iters, seed=args.seed,
                        bundle_adjust=ba, refine_poses=refine, overwrite=True, progress=False,
                        allow_outside_paths=True)
@@ -277,39 +280,35 @@ def refine_row(scene: dict, method: str, args, work: Path) -> dict:
     truth, tm = report["truth"], report["timings"]
     row.update(status="ok", camera_before=before, camera_after=after,
                mae_m=truth["mae"], nmad_m=truth["nmad"], bias_m=truth["mean"], mae_gsd=truth["mae_gsd"],
-               correction_s=tm.get("bundle_adjust", 0.0) + tm.get("refine_poses", 0.0) + chained_s, train_s=tm["train"],
-               total_s=tm["total"] + chained_s, wall_s=time.perf_counter() - t,
-               lola=lola if method in CHAINED else (report.get("refine_poses") or {}).get("lola"),
+               correction_s=tm.get("bundle_adjust", 0.0) + tm.get("refine_poses", 0.0) + variant_s, train_s=tm["train"],
+               total_s=tm["total"] + variant_s, wall_s=time.perf_counter() - t,
+               lola=lola if method in VARIANTS else (report.get("refine_poses") or {}).get("lola"),
                ba_inliers=(report.get("bundle_adjust") or {}).get("n_inliers"))
     if not args.keep_builds:
         shutil.rmtree(out, ignore_errors=True)
-        for k in range(CHAINED.get(method, 0)):
-            shutil.rmtree(_pass_dir(out, k + 1), ignore_errors=True)
+        if method in VARIANTS:
+            shutil.rmtree(_refined_dir(out), ignore_errors=True)
     return row
 
 
-def _pass_dir(out: Path, k: int) -> Path:
-    """Where pass ``k`` of a chained refinement writes its refined dataset (beside the build)."""
-    return out.parent / f"{out.name}__pass{k}"
+def _refined_dir(out: Path) -> Path:
+    """Where a :data:`VARIANTS` refinement writes its refined dataset (beside the build)."""
+    return out.parent / f"{out.name}__refined"
 
 
-def chained_refinement(data: Path, out: Path, method: str, args) -> tuple[Path, float, dict | None]:
-    """For a :data:`CHAINED` method: ``(last refined dataset, seconds, its LOLA alignment)`` after
-    that many ``refine_poses`` passes with the ``mean`` datum, each on the previous pass's output;
-    otherwise ``(data, 0, None)``."""
+def variant_refinement(data: Path, out: Path, method: str, args) -> tuple[Path, float, dict | None]:
+    """For a :data:`VARIANTS` method: ``(refined dataset, seconds, its LOLA alignment)`` after
+    ``refine_poses`` with that method's options; otherwise ``(data, 0, None)``."""
     from lunar_satnerf.pointing import PoseOptions
-    from lunar_satnerf.refine import refine_poses
+    from lunar_satnerf.refine import RefineOptions, refine_poses
 
-    if method not in CHAINED:
+    if method not in VARIANTS:
         return data, 0.0, None
-    seconds, lola = 0.0, None
-    for k in range(CHAINED[method]):
-        t = time.perf_counter()
-        res = refine_poses(data, _pass_dir(out, k + 1), poses=PoseOptions(datum="mean"), model=args.model,
-                           quality=args.quality, seed=args.seed, iters=args.iters, overwrite=True, progress=False)
-        seconds += time.perf_counter() - t
-        data, lola = res.dataset_dir, res.report.get("lola")
-    return data, seconds, lola
+    poses, options = VARIANTS[method]
+    t = time.perf_counter()
+    res = refine_poses(data, _refined_dir(out), RefineOptions(**options), PoseOptions(**poses), model=args.model,
+                       quality=args.quality, seed=args.seed, iters=args.iters, overwrite=True, progress=False)
+    return res.dataset_dir, time.perf_counter() - t, res.report.get("lola")
 
 
 def _git_commit() -> str | None:
@@ -332,6 +331,8 @@ def run_refine(args) -> None:
     for name in names:
         scene = prepare_refine_scene(name, configs[name], args.work)
         for method in methods:
+            if method in VARIANTS and name not in VARIANT_SCENES and not args.smoke:
+                continue
             path = rows_dir / f"{name}__{method.replace('+', '_')}.json"
             if path.is_file() and not args.redo:
                 continue
@@ -399,7 +400,7 @@ def refine_lines(rows: list[dict], scenes: dict, meta: dict) -> list[str]:
                      f"{fmt_num(r.get('correction_s'), 0)} | {fmt_num(r.get('total_s'), 0)} | {note} |")
     have = {(r["scene"], r["method"]) for r in rows}
     missing = [f"{n} {m}" for n in REFINE_SCENES for m in METHODS
-               if (n, m) not in have and (m not in CHAINED or n in CHAINED_SCENES)]
+               if (n, m) not in have and (m not in VARIANTS or n in VARIANT_SCENES)]
     if missing and not all(r["scene"] in SMOKE_REFINE_SCENES and r["scene"] not in REFINE_SCENES for r in rows):
         lines += ["", f"Not measured (no saved row): {', '.join(missing)}."]
     lines += [""] + done_when_lines(rows)

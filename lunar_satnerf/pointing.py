@@ -59,15 +59,22 @@ SLOTS = {
                   "vP_x", "vP_y", "vP_z"),
     "image": ("t_col", "t_row", "a_cc", "a_cr", "a_rc", "a_rr") + (None,) * 6,
 }
-#: what holds the scene while the corrections move: ``auto`` (``lola`` where the model anchors on
-#: LOLA shots, else ``mean``), ``lola`` (the model's LOLA height anchors hold the field, and the
-#: cameras follow it: no gauge of their own; with ``fix`` given, ``auto`` means the fixed cameras
-#: hold it, ``fixed``), ``mean`` (the corrections never translate the scene
-#: as a whole: :meth:`PointingCorrections.remove_common_translation` after every step), ``first``
+#: what holds the scene while the corrections move: ``auto`` (``median``; with ``fix`` given, the
+#: fixed cameras hold it, ``fixed``), ``lola`` (the model's LOLA height anchors hold the field, and
+#: the cameras follow it: no gauge of their own; over gentle terrain the field and the cameras
+#: then drift together, docs/benchmarks/poses.md: ``polar`` 3.50 px given, 4.85 after, where
+#: ``mean`` gave 1.75), ``mean`` (the corrections never translate the scene
+#: as a whole: :meth:`PointingCorrections.remove_common_translation` after every step),
+#: ``median`` (the same with the corrections' geometric median instead of their mean: one camera
+#: far off does not move the others by its share), ``first``
 #: (the first training image's camera stays as given), ``image:NAME``, ``none`` (the priors
 #: alone); the DEM's offset against LOLA is solved after training (:mod:`lunar_satnerf.refine`)
-DATUMS = ("auto", "lola", "mean", "first", "none")
+DATUMS = ("auto", "lola", "mean", "median", "first", "none")
 N_SLOTS = 12
+#: Weiszfeld steps of the ``median`` datum's geometric median (from the least-squares start)
+MEDIAN_ITERS = 20
+#: the residual image motion (px) below which a camera's Weiszfeld weight stops growing
+MEDIAN_FLOOR_PX = 1e-3
 
 
 def _datum_ok(v) -> str | None:
@@ -101,9 +108,10 @@ class PoseOptions:
                                             "its coarse-to-fine schedules (coarse levels, soft shadows) while the "
                                             "corrections move", ge=0, lt=1)
     datum: str = option_field("auto", "what holds the scene while the corrections move: the LOLA anchors of the "
-                                      "model (lola), no net translation of the scene by the corrections (mean), the "
-                                      "first training image's camera (first), an image's (image:NAME) or the priors "
-                                      "alone (none); auto: lola where the model anchors on LOLA, else the --fix cameras where given, else mean",
+                                      "model (lola), no net translation of the scene by the corrections (mean), "
+                                      "nor by their geometric median (median), the first training image's camera "
+                                      "(first), an image's (image:NAME) or the priors alone (none); auto: the --fix "
+                                      "cameras where given, else median",
                               check=_datum_ok)
     fix: tuple = option_field((), "hold this image's camera as it is (an image name; repeatable)", metavar="IMAGE")
     pose_rays: str = option_field("lit", "which rays move the corrections: lit (the field sees the ground sunlit "
@@ -279,7 +287,7 @@ class PointingCorrections(nn.Module):
         #: the cameras the ``mean`` datum is taken over (set by :func:`build_corrections`: the
         #: training images; held-out views are registered to the trained field afterwards)
         self.register_buffer("in_gauge", torch.ones(n, dtype=torch.bool))
-        #: what holds the scene: ``{"mode": "lola" | "mean" | "image" | "fixed" | "none", "image": name or None}``
+        #: what holds the scene: ``{"mode": "lola" | "mean" | "median" | "image" | "fixed" | "none", "image": name or None}``
         self.datum = {"mode": "none", "image": None}
         self._gauge = None
 
@@ -306,22 +314,35 @@ class PointingCorrections(nn.Module):
         return (w * per).sum()
 
     @torch.no_grad()
-    def common_translation(self, theta: torch.Tensor | None = None) -> torch.Tensor:
+    def common_translation(self, theta: torch.Tensor | None = None, robust: bool | None = None) -> torch.Tensor:
         """``(3,)`` body-fixed metres: the ground translation ``T`` that best explains the
-        corrections' image motion at the scene centre, ``argmin_T sum_j |G_j theta_j - J_j T|^2``
-        over the cameras of the gauge (``G_j``: image motion per unit, ``J_j``: per metre of ground)."""
+        corrections' image motion at the scene centre over the cameras of the gauge (``G_j``:
+        image motion per unit, ``J_j``: per metre of ground): ``argmin_T sum_j |G_j theta_j - J_j T|^2``
+        or, ``robust`` (default: the ``median`` datum), ``argmin_T sum_j |G_j theta_j - J_j T|``,
+        the geometric median, by Weiszfeld's re-weighting (:data:`MEDIAN_ITERS` steps from the
+        least-squares start, each camera's weight ``1 / max(|r_j|, MEDIAN_FLOOR_PX)``). One camera
+        far off among true ones then leaves the translation at theirs, where the mean moves by
+        its share."""
         th = self.effective() if theta is None else theta * self.active
         use = self._gauge_cameras()
         m = torch.einsum("nik,nk->ni", self.motion, th)[use]
         J = self.ground[use]
-        b = torch.einsum("nia,ni->a", J, m)
-        return self._gauge_solve()[0] @ b
+        T = self._gauge_solve()[0] @ torch.einsum("nia,ni->a", J, m)
+        if not (self.datum["mode"] == "median" if robust is None else robust) or m.shape[0] < 3:
+            return T
+        for _ in range(MEDIAN_ITERS):
+            r = torch.linalg.vector_norm(m - torch.einsum("nia,a->ni", J, T), dim=-1)
+            w = 1.0 / r.clamp_min(MEDIAN_FLOOR_PX)
+            A = torch.einsum("n,nia,nib->ab", w, J, J)
+            T = torch.linalg.pinv(A, rtol=1e-10) @ torch.einsum("n,nia,ni->a", w, J, m)
+        return T
 
     @torch.no_grad()
     def remove_common_translation(self) -> torch.Tensor:
-        """The ``mean`` datum: subtract from every camera of the gauge the least-norm correction
-        that moves its image as the common translation :meth:`common_translation` does, so that the
-        corrections together never translate the scene. Returns the translation removed (m)."""
+        """The ``mean`` and ``median`` datums: subtract from every camera of the gauge the
+        least-norm correction that moves its image as the common translation
+        :meth:`common_translation` does, so that the corrections together never translate the
+        scene. Returns the translation removed (m)."""
         T = self.common_translation()
         self.theta -= torch.einsum("nka,a->nk", self._gauge_solve()[1], T)
         return T
@@ -413,11 +434,11 @@ class PointingCorrections(nn.Module):
 def resolve_datum(options: PoseOptions, names, train_images, lola_used: bool = False) -> tuple[dict, list]:
     """``({"mode", "image"}, fixed indices)``: what holds the scene while the corrections move,
     and which cameras stay as given (the datum image and ``options.fix``). ``lola_used``: the
-    model anchors on LOLA shots (``auto`` then means ``lola``; ``lola`` without them is refused)."""
+    model anchors on LOLA shots (``lola`` without them is refused)."""
     names = list(names)
     mode = options.datum
     if mode == "auto":  # cameras held as given (--fix) already hold the scene: no gauge of the others
-        mode = "lola" if lola_used else ("fixed" if options.fix else "mean")
+        mode = "fixed" if options.fix else "median"
     if mode == "lola" and not lola_used:
         raise ConfigError("--datum lola: the model does not anchor on LOLA shots here (the dataset has none, or "
                           "its anchors leave lola out); use --datum mean, or give the dataset altimetry")

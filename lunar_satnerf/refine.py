@@ -9,9 +9,10 @@ and compare. :func:`refine_poses` does, for a dataset:
 
 1. **joint refinement**: trains the field with pose refinement
    (:func:`lunar_satnerf.train_field` ``poses=``); by default the model anchors on the
-   dataset's LOLA shots (``RefineOptions.anchors``) and the cameras follow the field they hold
-   (the ``auto`` datum of :class:`~lunar_satnerf.pointing.PoseOptions` is then ``lola``;
-   without shots it is ``mean``: the corrections together never translate the scene);
+   dataset's LOLA shots (``RefineOptions.anchors``) for its heights, while the corrections
+   together never translate the scene (the ``auto`` datum of
+   :class:`~lunar_satnerf.pointing.PoseOptions`, ``mean``): step 4 then moves the scene as a
+   whole;
 2. **held-out views** are registered to the trained field (their corrections alone move, the
    field frozen: :func:`register_views`), so every camera of the dataset is refined while the
    field never saw those images;
@@ -34,6 +35,15 @@ and compare. :func:`refine_poses` does, for a dataset:
    holds ``true_camera``, the pixel error against the truth before and after (median and max
    over a 21 x 21 grid of ground points at mid-altitude); the LOLA alignment; the training.
 
+Steps 1-4 are a **pass**. ``RefineOptions.passes`` (default :data:`PASSES`) run in a row, each on
+the cameras the pass before refined, with a fresh field and the whole budget (the intermediate
+datasets live in a temporary folder). A pass whose field fits the images worse than the pass
+before's (a lower training PSNR: its cameras are no better) is dropped, and the passes stop there.
+The report's ``passes`` gives each pass's seconds, training PSNR, LOLA shift, whether it was kept
+and, against the truth, its cameras' error; a camera's ``correction`` is the last kept pass's,
+and its ``total_correction_px`` the pixel motion from the given camera to the refined one (median
+and max over the same ground grid).
+
 Chaining: run :func:`lunar_satnerf.adjust.adjust_dataset` first (``write_manifest=True``) and
 refine its dataset: tie points first, photometric refinement after (``lunar-dem refine-poses
 DATASET --bundle-adjust``, ``lunar-dem build --bundle-adjust --refine-poses``).
@@ -45,6 +55,7 @@ import dataclasses
 import json
 import logging
 import math
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +81,13 @@ REPORT_NAME = "refine_report.json"
 OBSERVED_SHARE = 0.5
 #: central-difference step of the observability Jacobian, in slot units (pixels of image motion)
 FD_STEP = 0.05
+#: refinement passes by default. A field trained on biased cameras keeps some of the bias in its
+#: shape, and the corrections learned with it stop short; a fresh field on the refined cameras
+#: removes more of it. Measured with the ``mean`` datum on the issue's scenes
+#: (docs/benchmarks/poses.md, 3000 steps a pass): ``polar`` 3.50 px given, 1.75 after one pass,
+#: 0.97 after two, 0.83 after three; ``large`` 3.50, 0.45, 0.11 after three. A third of the
+#: budget a pass does not do it: three passes of 1000 steps left ``polar`` at 3.65 px.
+PASSES = 3
 
 
 class RefineError(SatNerfError):
@@ -101,6 +119,10 @@ class RefineOptions:
     register_iters: int = option_field(300, "steps registering each held-out view to the trained field (0: "
                                             "held-out cameras are left as given)", ge=0)
     observability_rays: int = option_field(512, "rays per camera for the observability (Laplace) estimate", ge=16)
+    passes: int = option_field(PASSES, "refinements in a row, each training a fresh field on the cameras the one "
+                                       "before refined (each with the whole budget: the time grows with the "
+                                       "passes; docs/benchmarks/poses.md); they stop at a pass whose field fits "
+                                       "the images worse than the one before, and its cameras are dropped", ge=1)
     suffix: str = option_field("_refined", "added to each image name for its refined camera file "
                                            "(view_000 -> cameras/view_000_refined.json)", check=_suffix_ok)
 
@@ -413,7 +435,8 @@ def _summary(entries) -> dict:
     return out
 
 
-def _report(ds, trained, options, poses, entries, alignment, applied, held, t0) -> dict:
+def _report(ds, step, options, poses, entries, t0) -> dict:
+    trained, alignment, applied, held = step.trained, step.alignment, step.applied, step.held
     corr = trained.corrections
     last = trained.history[-1] if trained.history else {}
     lola = None
@@ -449,6 +472,73 @@ def _write(stage: Path, final: Path, ds, cameras, names) -> list:
         paths.append(final / "cameras" / name)
     write_manifest(stage, {k: v for k, v in _adjusted_manifest(ds, paths).items() if k not in ("format", "version")})
     return paths
+
+
+@dataclass
+class _Pass:
+    """One refinement: the field trained with the corrections, what was done with it, the cameras."""
+
+    trained: object
+    held: dict
+    info: dict
+    alignment: object
+    applied: bool
+    cameras: list
+    seconds: float
+
+
+def _one_pass(ds, options: RefineOptions, poses, training) -> _Pass:
+    """Train with the corrections on ``ds``, register its held-out views, fuse each correction
+    with its prior, align to LOLA; the refined camera of every image."""
+    t = time.perf_counter()
+    trained = _train(ds, options, poses, *training)
+    train_idx = list(trained.scene.train_images)
+    held = register_views(trained, ds, [i for i in range(len(ds.images)) if i not in train_idx],
+                          options.register_iters)
+    groups = {}
+    for indices in (train_idx, sorted(held)):
+        if indices:
+            src = _entries(ds, trained, indices)
+            groups.update({j: src for j in indices})
+    info = observability(trained, ds, groups, options.observability_rays)
+    alignment = lola_alignment(trained, ds) if options.lola != "off" else None
+    applied = alignment is not None and options.lola == "apply" and alignment.converged
+    if alignment is not None and options.lola == "apply" and not alignment.converged:
+        log.warning("the DEM's 3-D alignment to the LOLA shots did not converge (shift %s m); it is reported, "
+                    "not applied", np.round(alignment.shift, 2).tolist())
+    shift = alignment.frame.rotation.T @ alignment.shift if applied else None
+    cameras = datum_shifted_cameras(trained, [ds.load_camera(i) for i in range(len(ds.images))], shift)
+    return _Pass(trained, held, info, alignment, applied, cameras, time.perf_counter() - t)
+
+
+def _psnr(step: _Pass) -> float | None:
+    """The training PSNR at the end of a pass (dB; None before any record)."""
+    hist = step.trained.history
+    return None if not hist else hist[-1].get("psnr")
+
+
+def _fits_worse(step: _Pass, before: _Pass) -> bool:
+    """Whether a pass's fresh field fits the images worse than the pass before's did (training
+    PSNR, same images and normalisation): its cameras are then no better, and the passes stop.
+    Measured: on ``polar`` three passes of 3000 steps gave 30.0, 31.2, 32.6 dB as the median error
+    fell 1.75, 0.97, 0.83 px; of 1000 steps, 26.0 then 24.8 dB as it rose 3.35 to 3.70 px."""
+    a, b = _psnr(step), _psnr(before)
+    return a is not None and b is not None and a < b
+
+
+def _pass_summary(k: int, step: _Pass, truths, mid: float) -> dict:
+    """What pass ``k`` did: seconds, the LOLA shift and, against the truth, its cameras' errors."""
+    errors = [truth_errors(c, t, mid) for c, t in zip(step.cameras, truths) if t is not None]
+    out = {"pass": k + 1, "seconds": step.seconds, "iters": step.trained.step, "psnr": _psnr(step),
+           "common_translation_m": step.trained.corrections.common_translation().tolist(),
+           "lola_shift_m": None if step.alignment is None else float(np.linalg.norm(step.alignment.shift)),
+           "lola_applied": step.applied}
+    if errors:
+        out["truth_error_after_px"] = {"median": float(np.median([e["median"] for e in errors])),
+                                       "max": float(np.max([e["max"] for e in errors]))}
+    log.info("refinement pass %d of the cameras: %.0f s%s", k + 1, step.seconds,
+             "" if not errors else f", median error against the truth {out['truth_error_after_px']['median']:.3f} px")
+    return json_ready(out)
 
 
 def refine_poses(dataset, out_dir, options: RefineOptions | None = None, poses=None, *, model: str | None = None,
@@ -499,39 +589,43 @@ def refine_poses(dataset, out_dir, options: RefineOptions | None = None, poses=N
         raise RefineError(f"{ds.root}: no training image; pose refinement trains on the 'train' split")
     inputs = [ds.root, *ds.altimetry, *(p for r in ds.images for p in (r.image, r.camera, r.true_camera) if p)]
     check_out(out_dir, subcommand="refine-poses", overwrite=overwrite, inputs=inputs)
-    trained = _train(ds, options, poses, model, quality, seed, iters, max_seconds, progress, overrides)
-    train_idx = list(trained.scene.train_images)
-    held = register_views(trained, ds, [i for i in range(len(ds.images)) if i not in train_idx],
-                          options.register_iters)
-    groups = {}
-    for indices in (train_idx, sorted(held)):
-        if indices:
-            src = _entries(ds, trained, indices)
-            groups.update({j: src for j in indices})
-    info = observability(trained, ds, groups, options.observability_rays)
-    alignment = lola_alignment(trained, ds) if options.lola != "off" else None
-    applied = alignment is not None and options.lola == "apply" and alignment.converged
-    if alignment is not None and options.lola == "apply" and not alignment.converged:
-        log.warning("the DEM's 3-D alignment to the LOLA shots did not converge (shift %s m); it is reported, "
-                    "not applied", np.round(alignment.shift, 2).tolist())
-    shift = alignment.frame.rotation.T @ alignment.shift if applied else None
-    given = [ds.load_camera(i) for i in range(len(ds.images))]
-    refined = datum_shifted_cameras(trained, given, shift)
     names = [f"{n}{options.suffix}.json" for n in unique_names([r.name for r in ds.images], "image")]
+    given = [ds.load_camera(i) for i in range(len(ds.images))]
+    truths = [ds.load_camera(j, true=True) if rec.true_camera is not None else None for j, rec in enumerate(ds.images)]
     mid = float(np.mean(ds.altitude_range))
+    runs, step = [], None
+    with tempfile.TemporaryDirectory(prefix="lunar-refine-") as tmp:
+        current = ds
+        for k in range(options.passes):
+            this = _one_pass(current, options, poses, (model, quality, seed, iters, max_seconds, progress, overrides))
+            runs.append(_pass_summary(k, this, truths, mid))
+            runs[-1]["kept"] = step is None or not _fits_worse(this, step)
+            if not runs[-1]["kept"]:
+                log.info("refinement pass %d fits the images worse than pass %d (training PSNR %.2f < %.2f dB): "
+                         "its cameras are dropped and the passes stop", k + 1, k, _psnr(this), _psnr(step))
+                break
+            step = this
+            if k + 1 < options.passes:  # the next pass trains on this one's cameras
+                stage = Path(tmp) / f"pass_{k + 1}"
+                stage.mkdir()
+                _write(stage, stage, current, step.cameras, names)
+                current = load_dataset(stage)
     with new_output(out_dir, subcommand="refine-poses", overwrite=overwrite, inputs=inputs) as o:
-        paths = _write(o.stage, o.path, ds, refined, names)
+        paths = _write(o.stage, o.path, ds, step.cameras, names)
         entries = []
         for j, rec in enumerate(ds.images):
-            true = ds.load_camera(j, true=True) if rec.true_camera is not None else None
-            before = truth_errors(given[j], true, mid) if true is not None else None
-            after = truth_errors(refined[j], true, mid) if true is not None else None
-            entries.append(_camera_entry(ds, j, trained, info.get(j, {}), before, after, paths[j]))
-        report = _report(ds, trained, options, poses, entries, alignment, applied, held, t0)
+            before = truth_errors(given[j], truths[j], mid) if truths[j] is not None else None
+            after = truth_errors(step.cameras[j], truths[j], mid) if truths[j] is not None else None
+            entry = _camera_entry(ds, j, step.trained, step.info.get(j, {}), before, after, paths[j])
+            entry["total_correction_px"] = truth_errors(step.cameras[j], given[j], mid)
+            entries.append(entry)
+        report = _report(ds, step, options, poses, entries, t0)
+        report["passes"] = runs
         report.update(json_ready({k: v for k, v in (extra_report or {}).items() if v is not None}))
         (o.stage / REPORT_NAME).write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    refined = step.cameras
     s = report["summary"].get("truth_error_after_px")
     log.info("refined %d cameras%s; report in %s", len(refined),
              "" if s is None else f" (median error against the truth {s['median']:.3f} px, max {s['max']:.3f} px)",
              Path(out_dir))
-    return RefineResult(report, refined, paths, Path(out_dir).resolve(), trained)
+    return RefineResult(report, refined, paths, Path(out_dir).resolve(), step.trained)

@@ -749,7 +749,7 @@ def _step(run: _Run) -> None:
         if cfg.train.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.train.grad_clip)
         run.opt.step()
-        if corr is not None and corr.datum["mode"] == "mean":
+        if corr is not None and corr.datum["mode"] in ("mean", "median"):
             corr.remove_common_translation()
     else:
         run.trained.skipped_steps += 1

@@ -58,6 +58,7 @@ def test_refine_poses_writes_a_dataset_whose_cameras_give_the_reported_errors(bi
     (["--datum", "image:nope"], "no such image"),
     (["--pointing-sigma-px", "-1"], "pointing_sigma_px"),
     (["--fix", "nope"], "--fix 'nope'"),
+    (["--passes", "0"], "passes"),
 ])
 def test_refine_poses_bad_options_exit_2_writing_nothing(tiny_ds, tmp_path, capsys, flags, message):
     out = tmp_path / "r"

@@ -89,7 +89,8 @@ def test_one_unit_moves_the_image_by_at_most_one_pixel(pushbroom):
 def test_the_mean_datum_removes_a_common_translation_only(pushbroom):
     """Corrections that translate the scene as a whole are removed entirely; a correction of
     one camera alone is mostly kept (the rest of the block is not moved by more than its share)."""
-    ds, norm, cams, corr = _corrections(pushbroom)
+    ds, norm, cams, corr = _corrections(pushbroom, PoseOptions(datum="mean"))
+    assert corr.datum["mode"] == "mean"
     T = torch.tensor([30.0, -12.0, 5.0], dtype=torch.float64)
     K = corr._gauge_solve()[1]
     with torch.no_grad():
@@ -106,6 +107,37 @@ def test_the_mean_datum_removes_a_common_translation_only(pushbroom):
     assert float(eff[1, 0]) == pytest.approx(4.0 * (n - 1) / n, rel=0.2)
     assert float(eff[[0, 2]].abs().max()) < 4.0 / n * 1.5
     assert float(torch.linalg.vector_norm(corr.common_translation())) < 1e-9
+
+
+def test_the_median_datum_leaves_one_camera_far_off_to_itself(pushbroom):
+    """The default datum (``median``): a common translation is removed as by the mean; one camera
+    moved alone keeps its whole correction and the others stay at zero (the mean would move them
+    by its share); a common translation plus one camera far off: the translation found is the
+    common one, to the Weiszfeld floor."""
+    ds, norm, cams, corr = _corrections(pushbroom)
+    assert corr.datum["mode"] == "median" and int(corr.in_gauge.sum()) == 4
+    T = torch.tensor([30.0, -12.0, 5.0], dtype=torch.float64)
+    K = corr._gauge_solve()[1]
+    with torch.no_grad():
+        corr.theta.copy_(torch.einsum("nka,a->nk", K, T))
+    corr.remove_common_translation()
+    assert float(corr.effective().detach().abs().max()) < 1e-6
+    with torch.no_grad():
+        corr.theta.zero_()
+        corr.theta[1, 0] = 4.0
+    before = corr.effective().detach().clone()
+    corr.remove_common_translation()
+    torch.testing.assert_close(corr.effective().detach(), before, atol=1e-3, rtol=0)
+    with torch.no_grad():
+        corr.theta.copy_(torch.einsum("nka,a->nk", K, T))
+        corr.theta[1, 0] += 4.0
+    mean_T = corr.common_translation(robust=False)
+    median_T = corr.common_translation()
+    # the ground translation of the image motion at the scene centre: compare as image motion
+    def motion(t):
+        return torch.einsum("nia,a->ni", corr.ground[corr.in_gauge], t)
+    assert float(torch.linalg.vector_norm(motion(median_T - T), dim=-1).max()) < 1e-2
+    assert float(torch.linalg.vector_norm(motion(mean_T - T), dim=-1).max()) > 0.5
 
 
 def test_the_trainer_refines_through_the_same_hook_for_a_density_model(pinhole, tiny):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from types import SimpleNamespace
 
@@ -15,8 +16,8 @@ from lunar_satnerf.dataset import load_dataset
 from lunar_satnerf.errors import OutputError
 from lunar_satnerf.pointing import PoseOptions, build_corrections
 from lunar_satnerf.rays import SceneNormalization
-from lunar_satnerf.refine import (REPORT_NAME, RefineOptions, datum_shifted_cameras, lola_alignment, refine_poses,
-                                  register_views, truth_errors)
+from lunar_satnerf.refine import (REPORT_NAME, RefineError, RefineOptions, datum_shifted_cameras, lola_alignment,
+                                  refine_poses, register_views, truth_errors)
 from lunar_satnerf.train import train_field
 from tests.lunar_satnerf.posescenes import biased_dataset, shift_cameras, simulated
 
@@ -159,8 +160,10 @@ def test_a_view_whose_scene_is_40_percent_shadow_registers(held_out_dark):
 @pytest.mark.slow
 def test_one_biased_camera_is_corrected_and_the_others_stay(tmp_path):
     """5 px on one camera, none on the others, LOLA shots of the terrain: the joint refinement
-    (the LOLA datum: the shots hold the field, the cameras follow it) brings the biased camera
-    back and leaves the true ones true, to RECOVERED_PX against the truth. (With the surface
+    (the default ``median`` datum: the corrections' geometric median never moves the scene, so
+    the true cameras hold it; the ``mean`` datum moved them by a quarter of the bias each, and
+    they ended 0.9-2.4 px off) brings the biased camera back and leaves the true ones true, to
+    RECOVERED_PX against the truth. (With the surface
     model's footprint margin of a build, 0.5, the biased camera stays at 2.2 px: the refinement
     trains on the bounds only, REFINE_FOOTPRINT_MARGIN.)"""
     ds_path = biased_dataset(tmp_path / "ds", size=48, views=4, bias_px={3: (4.0, -3.0)},
@@ -171,7 +174,7 @@ def test_one_biased_camera_is_corrected_and_the_others_stay(tmp_path):
     before = _errors(ds, [ds.load_camera(i) for i in range(4)])
     after = _errors(ds, r.cameras)
     assert before[3] == pytest.approx(5.0, rel=0.05) and max(before[:3]) < 1e-6
-    assert r.report["datum"]["mode"] == "lola"
+    assert r.report["datum"]["mode"] == "median"
     assert max(after) < RECOVERED_PX, after
     assert r.report["images"][3]["status"] == "refined"
 
@@ -215,6 +218,33 @@ def test_jitter_is_not_absorbed_and_the_residual_is_reported(tmp_path):
 
 
 # ---- outputs --------------------------------------------------------------------------------
+
+
+def test_passes_are_refinements_chained_on_the_cameras_before(tmp_path):
+    """``passes=2`` gives the cameras of a one-pass refinement run again on the one-pass output
+    (same seed, fresh field), and the report has one entry per pass, the last one's error the
+    final cameras'; a camera's total correction is its motion from the given camera."""
+    ds_path = biased_dataset(tmp_path / "ds", size=24, views=3, bias_px={1: (2.0, 0.0)}, lola=True)
+    kw = {"iters": 20, "overrides": {"batch_rays": 256}}
+    one = RefineOptions(register_iters=0, observability_rays=32, passes=1)
+    first = refine_poses(ds_path, tmp_path / "p1", one, **kw)
+    again = refine_poses(tmp_path / "p1", tmp_path / "p1p1", one, **kw)
+    both = refine_poses(ds_path, tmp_path / "p2", dataclasses.replace(one, passes=2), **kw)
+    ds = load_dataset(ds_path)
+    mid = float(np.mean(ds.altitude_range))
+    for j in range(len(ds.images)):
+        d = truth_errors(both.cameras[j], again.cameras[j], mid)
+        assert d["max"] < 1e-9, (j, d)
+        moved = truth_errors(both.cameras[j], ds.load_camera(j), mid)
+        assert both.report["images"][j]["total_correction_px"] == pytest.approx(moved, rel=1e-9, abs=1e-12)
+    runs = both.report["passes"]
+    assert [r["pass"] for r in runs] == [1, 2] and len(first.report["passes"]) == 1
+    assert runs[1]["kept"] and runs[1]["psnr"] >= runs[0]["psnr"]  # else pass 2's cameras are dropped
+    assert runs[0]["truth_error_after_px"] == pytest.approx(first.report["summary"]["truth_error_after_px"])
+    assert runs[1]["truth_error_after_px"] == pytest.approx(both.report["summary"]["truth_error_after_px"])
+    with pytest.raises(RefineError, match="passes"):
+        RefineOptions(passes=0)
+
 
 
 def test_refined_dataset_loads_and_reproduces_its_report(tmp_path):

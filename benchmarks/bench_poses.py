@@ -25,7 +25,9 @@ Writes ``poses.json``::
 error against the simulator's ``true_camera`` before and after tie-point bundle adjustment,
 photometric refinement through the surface model, and both (tie points first), and the DEM's
 MAE and NMAD against the truth for builds on the true cameras, the biased ones and each
-correction. Scenes (``REFINE_SCENES``): ``large`` and ``polar`` at 8 views of 128 px with the
+correction. Methods (``METHODS``, ``VARIANTS``): the true and the delivered
+cameras, tie points, ``build --refine-poses`` with its defaults, both, and on the done-when scenes
+the refinement's other datums and passes. Scenes (``REFINE_SCENES``): ``large`` and ``polar`` at 8 views of 128 px with the
 presets' spread of Sun azimuths (where tie points fail) and a pointing bias of 2, 5 and 10 px
 (attitude error per axis, RMS, in IFOVs; no position error), ``large`` with one Sun for every
 view (where tie points work), ``large-dw-exact-lola`` (the large done-when scene with exact LOLA
@@ -381,11 +383,15 @@ def refine_lines(rows: list[dict], scenes: dict, meta: dict) -> list[str]:
              "(the median of the per-camera medians / the largest max), of the delivered cameras (before) and of "
              "the cameras the build trained on (after). DEM: the build's `dem.tif` against the truth DEM. "
              "Methods: `true` and `biased` build on the true and the delivered cameras; `ba` adjusts on tie points, "
-             "`refine` is `build --refine-poses` (its defaults: the `lola` datum on these scenes), `ba+refine` both; "
-             "`refine-mean` refines with `--datum mean` (the corrections together never translate the scene; the "
-             "DEM's 3-D offset from LOLA is taken out of the cameras afterwards) and `refine-mean-x3` chains three "
-             "such refinements, each on the previous one's refined dataset with a fresh field (done-when scenes "
-             "only); both then build on the refined cameras, and their correction seconds are the refinements'.", "",
+             "`refine` is `build --refine-poses` (its defaults: the `median` datum, the corrections' geometric "
+             "median never translates the scene, and three passes, each a fresh field on the cameras the pass "
+             "before refined, stopping at a pass whose field fits the images worse; after each pass the DEM's 3-D "
+             "offset from LOLA is taken out of the cameras), `ba+refine` both. On the done-when scenes only: "
+             "`refine-lola` is `refine-poses --datum lola --passes 1` (the default before this one: the LOLA "
+             "anchors hold the field and the cameras follow it), `refine-mean` is `--datum mean --passes 1` (the "
+             "corrections' mean never translates the scene) and `refine-mean-x3` the same chained three times "
+             "(measured as three `refine-poses` runs, each on the one before's output, at commit 3067a74); each "
+             "then builds on the refined cameras, and its correction seconds are the refinement's.", "",
              "| scene | bias | suns (azimuth, deg) | method | camera before px | camera after px | DEM MAE m | "
              "DEM NMAD m | correction s | total s | note |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

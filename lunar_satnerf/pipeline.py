@@ -516,7 +516,7 @@ def _refined_dataset(train_dir: Path, out: Path, opts: BuildOptions, progress: b
         model = opts.model or DEFAULT_MODEL
         report = refine_poses(train_dir, ref, model=model, quality=opts.quality, seed=int(opts.seed), iters=opts.iters,
                               max_seconds=opts.max_seconds, progress=progress, overrides=dict(opts.overrides)).report
-    summary = {k: report.get(k) for k in ("summary", "lola", "datum", "training", "common_translation_m")}
+    summary = {k: report.get(k) for k in ("summary", "lola", "datum", "training", "common_translation_m", "passes")}
     summary["images"] = [{k: e.get(k) for k in ("name", "status", "correction_px", "truth_error_before_px",
                                                  "truth_error_after_px")} for e in report["images"]]
     return ref, {"dataset": str(ref), "report": str(ref / REPORT_NAME), **summary}

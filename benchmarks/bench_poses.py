@@ -108,15 +108,15 @@ SMOKE_REFINE_SCENES = {
 }
 #: what each build does to the cameras first: (bundle_adjust, refine_poses); ``true`` trains on true_camera
 METHODS = {"true": (False, False), "biased": (False, False), "ba": (True, False), "refine": (False, True),
-           "ba+refine": (True, True), "refine-lola": (False, False), "refine-mean": (False, False),
-           "refine-mean-x3": (False, False)}
+           "ba+refine": (True, True), "refine-mean": (False, False), "refine-mean-x3": (False, False),
+           "refine-median": (False, False), "refine-median-x3": (False, False)}
 #: methods that refine with other options than the defaults (``lunar-dem refine-poses --datum D
 #: --passes N``: PoseOptions, RefineOptions), then build on the refined dataset; measured on the
-#: done-when scenes only (``VARIANT_SCENES``). ``refine-lola`` is the default before the ``median``
-#: datum and the passes; the ``refine-mean`` rows were measured as chained ``refine-poses`` runs
-#: (commit 3067a74), which is what ``--passes`` does
-VARIANTS = {"refine-lola": ({"datum": "lola"}, {"passes": 1}), "refine-mean": ({"datum": "mean"}, {"passes": 1}),
-            "refine-mean-x3": ({"datum": "mean"}, {"passes": 3})}
+#: done-when scenes only (``VARIANT_SCENES``). The ``refine-mean`` rows were measured as chained
+#: ``refine-poses`` runs (commit 3067a74), which is what ``--passes`` does
+VARIANTS = {"refine-mean": ({"datum": "mean"}, {"passes": 1}), "refine-mean-x3": ({"datum": "mean"}, {"passes": 3}),
+            "refine-median": ({"datum": "median"}, {"passes": 1}),
+            "refine-median-x3": ({"datum": "median"}, {"passes": 3})}
 VARIANT_SCENES = ("large-dw", "polar-dw")
 #: the done-when thresholds: median camera error (px) and DEM MAE / MAE on the true cameras
 DONE_MEDIAN_PX = 0.5
@@ -383,15 +383,14 @@ def refine_lines(rows: list[dict], scenes: dict, meta: dict) -> list[str]:
              "(the median of the per-camera medians / the largest max), of the delivered cameras (before) and of "
              "the cameras the build trained on (after). DEM: the build's `dem.tif` against the truth DEM. "
              "Methods: `true` and `biased` build on the true and the delivered cameras; `ba` adjusts on tie points, "
-             "`refine` is `build --refine-poses` (its defaults: the `median` datum, the corrections' geometric "
-             "median never translates the scene, and three passes, each a fresh field on the cameras the pass "
-             "before refined, stopping at a pass whose field fits the images worse; after each pass the DEM's 3-D "
-             "offset from LOLA is taken out of the cameras), `ba+refine` both. On the done-when scenes only: "
-             "`refine-lola` is `refine-poses --datum lola --passes 1` (the default before this one: the LOLA "
-             "anchors hold the field and the cameras follow it), `refine-mean` is `--datum mean --passes 1` (the "
-             "corrections' mean never translates the scene) and `refine-mean-x3` the same chained three times "
-             "(measured as three `refine-poses` runs, each on the one before's output, at commit 3067a74); each "
-             "then builds on the refined cameras, and its correction seconds are the refinement's.", "",
+             "`refine` is `build --refine-poses` (its defaults: the `lola` datum on these scenes, the LOLA anchors "
+             "hold the field and the cameras follow it; one pass), `ba+refine` both. On the done-when scenes only, "
+             "`refine-poses` with other options, then a build on its cameras (correction seconds: the "
+             "refinement's): `refine-mean` is `--datum mean` (the corrections' mean never translates the scene; "
+             "after the pass the DEM's 3-D offset from LOLA is taken out of the cameras), `refine-median` "
+             "`--datum median` (the same with their geometric median), and `-x3` adds `--passes 3` (three "
+             "refinements in a row, each a fresh field on the cameras the pass before refined; the `refine-mean-x3` "
+             "row was measured as three chained `refine-poses` runs at commit 3067a74).", "",
              "| scene | bias | suns (azimuth, deg) | method | camera before px | camera after px | DEM MAE m | "
              "DEM NMAD m | correction s | total s | note |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

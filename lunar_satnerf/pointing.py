@@ -59,11 +59,12 @@ SLOTS = {
                   "vP_x", "vP_y", "vP_z"),
     "image": ("t_col", "t_row", "a_cc", "a_cr", "a_rc", "a_rr") + (None,) * 6,
 }
-#: what holds the scene while the corrections move: ``auto`` (``median``; with ``fix`` given, the
-#: fixed cameras hold it, ``fixed``), ``lola`` (the model's LOLA height anchors hold the field, and
-#: the cameras follow it: no gauge of their own; over gentle terrain the field and the cameras
-#: then drift together, docs/benchmarks/poses.md: ``polar`` 3.50 px given, 4.85 after, where
-#: ``mean`` gave 1.75), ``mean`` (the corrections never translate the scene
+#: what holds the scene while the corrections move: ``auto`` (``lola`` where the model anchors on
+#: LOLA shots, else ``mean``; with ``fix`` given and no LOLA, the fixed cameras hold it,
+#: ``fixed``), ``lola`` (the model's LOLA height anchors hold the field, and the cameras follow it:
+#: no gauge of their own, so LOLA corrects an error common to all cameras; over gentle terrain the
+#: field and the cameras can drift together, docs/benchmarks/poses.md: ``polar`` 3.50 px given,
+#: 4.85 after, where ``mean`` gave 1.75), ``mean`` (the corrections never translate the scene
 #: as a whole: :meth:`PointingCorrections.remove_common_translation` after every step),
 #: ``median`` (the same with the corrections' geometric median instead of their mean: one camera
 #: far off does not move the others by its share), ``first``
@@ -110,8 +111,8 @@ class PoseOptions:
     datum: str = option_field("auto", "what holds the scene while the corrections move: the LOLA anchors of the "
                                       "model (lola), no net translation of the scene by the corrections (mean), "
                                       "nor by their geometric median (median), the first training image's camera "
-                                      "(first), an image's (image:NAME) or the priors alone (none); auto: the --fix "
-                                      "cameras where given, else median",
+                                      "(first), an image's (image:NAME) or the priors alone (none); auto: lola where "
+                                      "the model anchors on LOLA, else the --fix cameras where given, else mean",
                               check=_datum_ok)
     fix: tuple = option_field((), "hold this image's camera as it is (an image name; repeatable)", metavar="IMAGE")
     pose_rays: str = option_field("lit", "which rays move the corrections: lit (the field sees the ground sunlit "
@@ -434,11 +435,11 @@ class PointingCorrections(nn.Module):
 def resolve_datum(options: PoseOptions, names, train_images, lola_used: bool = False) -> tuple[dict, list]:
     """``({"mode", "image"}, fixed indices)``: what holds the scene while the corrections move,
     and which cameras stay as given (the datum image and ``options.fix``). ``lola_used``: the
-    model anchors on LOLA shots (``lola`` without them is refused)."""
+    model anchors on LOLA shots (``auto`` then means ``lola``; ``lola`` without them is refused)."""
     names = list(names)
     mode = options.datum
     if mode == "auto":  # cameras held as given (--fix) already hold the scene: no gauge of the others
-        mode = "fixed" if options.fix else "median"
+        mode = "lola" if lola_used else ("fixed" if options.fix else "mean")
     if mode == "lola" and not lola_used:
         raise ConfigError("--datum lola: the model does not anchor on LOLA shots here (the dataset has none, or "
                           "its anchors leave lola out); use --datum mean, or give the dataset altimetry")

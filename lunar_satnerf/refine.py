@@ -9,10 +9,10 @@ and compare. :func:`refine_poses` does, for a dataset:
 
 1. **joint refinement**: trains the field with pose refinement
    (:func:`lunar_satnerf.train_field` ``poses=``); by default the model anchors on the
-   dataset's LOLA shots (``RefineOptions.anchors``) for its heights, while the corrections
-   together never translate the scene (the ``auto`` datum of
-   :class:`~lunar_satnerf.pointing.PoseOptions`, ``mean``): step 4 then moves the scene as a
-   whole;
+   dataset's LOLA shots (``RefineOptions.anchors``) and the cameras follow the field they hold
+   (the ``auto`` datum of :class:`~lunar_satnerf.pointing.PoseOptions` is then ``lola``;
+   without shots it is ``mean``: the corrections together never translate the scene; ``median``
+   is the same with their geometric median, so that one camera far off does not move the rest);
 2. **held-out views** are registered to the trained field (their corrections alone move, the
    field frozen: :func:`register_views`), so every camera of the dataset is refined while the
    field never saw those images;
@@ -37,10 +37,9 @@ and compare. :func:`refine_poses` does, for a dataset:
 
 Steps 1-4 are a **pass**. ``RefineOptions.passes`` (default :data:`PASSES`) run in a row, each on
 the cameras the pass before refined, with a fresh field and the whole budget (the intermediate
-datasets live in a temporary folder). A pass whose field fits the images worse than the pass
-before's (a lower training PSNR: its cameras are no better) is dropped, and the passes stop there.
-The report's ``passes`` gives each pass's seconds, training PSNR, LOLA shift, whether it was kept
-and, against the truth, its cameras' error; a camera's ``correction`` is the last kept pass's,
+datasets live in a temporary folder). The report's ``passes`` gives each pass's seconds, training
+PSNR, LOLA shift and, against the truth, its cameras' error; a camera's ``correction`` is the last
+pass's,
 and its ``total_correction_px`` the pixel motion from the given camera to the refined one (median
 and max over the same ground grid).
 
@@ -83,11 +82,13 @@ OBSERVED_SHARE = 0.5
 FD_STEP = 0.05
 #: refinement passes by default. A field trained on biased cameras keeps some of the bias in its
 #: shape, and the corrections learned with it stop short; a fresh field on the refined cameras
-#: removes more of it. Measured with the ``mean`` datum on the issue's scenes
-#: (docs/benchmarks/poses.md, 3000 steps a pass): ``polar`` 3.50 px given, 1.75 after one pass,
-#: 0.97 after two, 0.83 after three; ``large`` 3.50, 0.45, 0.11 after three. A third of the
-#: budget a pass does not do it: three passes of 1000 steps left ``polar`` at 3.65 px.
-PASSES = 3
+#: removes more of it (docs/benchmarks/poses.md, 3000 steps a pass, the ``mean`` datum: ``polar``
+#: 3.50 px given, 1.75 after one pass, 0.97 after two, 0.83 after three; ``large`` 3.50, 0.45, 0.11).
+#: One by default: with the ``lola`` datum a pass already reaches 0.23 px on ``large``, passes cost
+#: their whole budget each (a third of it does not do: three passes of 1000 steps left ``polar`` at
+#: 3.65 px), and on a jittered pushbroom the passes walk a camera away from the truth (+0.8 px
+#: after three where one gave +0.36: each fresh field fits the jitter anew)
+PASSES = 1
 
 
 class RefineError(SatNerfError):
@@ -121,8 +122,7 @@ class RefineOptions:
     observability_rays: int = option_field(512, "rays per camera for the observability (Laplace) estimate", ge=16)
     passes: int = option_field(PASSES, "refinements in a row, each training a fresh field on the cameras the one "
                                        "before refined (each with the whole budget: the time grows with the "
-                                       "passes; docs/benchmarks/poses.md); they stop at a pass whose field fits "
-                                       "the images worse than the one before, and its cameras are dropped", ge=1)
+                                       "passes; docs/benchmarks/poses.md)", ge=1)
     suffix: str = option_field("_refined", "added to each image name for its refined camera file "
                                            "(view_000 -> cameras/view_000_refined.json)", check=_suffix_ok)
 
@@ -517,15 +517,6 @@ def _psnr(step: _Pass) -> float | None:
     return None if not hist else hist[-1].get("psnr")
 
 
-def _fits_worse(step: _Pass, before: _Pass) -> bool:
-    """Whether a pass's fresh field fits the images worse than the pass before's did (training
-    PSNR, same images and normalisation): its cameras are then no better, and the passes stop.
-    Measured: on ``polar`` three passes of 3000 steps gave 30.0, 31.2, 32.6 dB as the median error
-    fell 1.75, 0.97, 0.83 px; of 1000 steps, 26.0 then 24.8 dB as it rose 3.35 to 3.70 px."""
-    a, b = _psnr(step), _psnr(before)
-    return a is not None and b is not None and a < b
-
-
 def _pass_summary(k: int, step: _Pass, truths, mid: float) -> dict:
     """What pass ``k`` did: seconds, the LOLA shift and, against the truth, its cameras' errors."""
     errors = [truth_errors(c, t, mid) for c, t in zip(step.cameras, truths) if t is not None]
@@ -593,18 +584,12 @@ def refine_poses(dataset, out_dir, options: RefineOptions | None = None, poses=N
     given = [ds.load_camera(i) for i in range(len(ds.images))]
     truths = [ds.load_camera(j, true=True) if rec.true_camera is not None else None for j, rec in enumerate(ds.images)]
     mid = float(np.mean(ds.altitude_range))
-    runs, step = [], None
+    runs = []
     with tempfile.TemporaryDirectory(prefix="lunar-refine-") as tmp:
         current = ds
         for k in range(options.passes):
-            this = _one_pass(current, options, poses, (model, quality, seed, iters, max_seconds, progress, overrides))
-            runs.append(_pass_summary(k, this, truths, mid))
-            runs[-1]["kept"] = step is None or not _fits_worse(this, step)
-            if not runs[-1]["kept"]:
-                log.info("refinement pass %d fits the images worse than pass %d (training PSNR %.2f < %.2f dB): "
-                         "its cameras are dropped and the passes stop", k + 1, k, _psnr(this), _psnr(step))
-                break
-            step = this
+            step = _one_pass(current, options, poses, (model, quality, seed, iters, max_seconds, progress, overrides))
+            runs.append(_pass_summary(k, step, truths, mid))
             if k + 1 < options.passes:  # the next pass trains on this one's cameras
                 stage = Path(tmp) / f"pass_{k + 1}"
                 stage.mkdir()

@@ -78,9 +78,8 @@ def test_build_refine_poses_trains_on_the_refined_dataset(tiny_ds, tmp_path, cap
     assert Path(report["refine_poses"]["dataset"]).resolve() == ref.resolve()
     assert "refine_poses" in report["timings"]
     assert len(report["refine_poses"]["images"]) == len(load_dataset(tiny_ds).images)
-    runs = report["refine_poses"]["passes"]  # the default three passes, or fewer where one fit worse
-    assert 1 <= len(runs) <= 3 and runs[0]["kept"] and all(r["kept"] for r in runs[:-1])
-    assert len(runs) == 3 or not runs[-1]["kept"]
+    runs = report["refine_poses"]["passes"]  # the default: one pass
+    assert [r["pass"] for r in runs] == [1] and runs[0]["iters"] == 6
 
 
 @pytest.mark.parametrize("given, anchors", [([], ("lola",)), (["--anchors", "none"], ()),

@@ -110,11 +110,11 @@ def test_the_mean_datum_removes_a_common_translation_only(pushbroom):
 
 
 def test_the_median_datum_leaves_one_camera_far_off_to_itself(pushbroom):
-    """The default datum (``median``): a common translation is removed as by the mean; one camera
+    """The ``median`` datum: a common translation is removed as by the mean; one camera
     moved alone keeps its whole correction and the others stay at zero (the mean would move them
     by its share); a common translation plus one camera far off: the translation found is the
     common one, to the Weiszfeld floor."""
-    ds, norm, cams, corr = _corrections(pushbroom)
+    ds, norm, cams, corr = _corrections(pushbroom, PoseOptions(datum="median"))
     assert corr.datum["mode"] == "median" and int(corr.in_gauge.sum()) == 4
     T = torch.tensor([30.0, -12.0, 5.0], dtype=torch.float64)
     K = corr._gauge_solve()[1]

@@ -162,8 +162,8 @@ def test_one_biased_camera_is_corrected_and_the_others_stay(tmp_path):
     """5 px on one camera, none on the others, LOLA shots of the terrain: the joint refinement
     (the default, the LOLA datum: the shots hold the field, the cameras follow it; the ``median``
     datum does it too, where the ``mean`` datum moved the true cameras by a quarter of the bias
-    each: three passes left them 0.9-2.4 px off) brings the biased camera back and leaves the
-    true ones true, to RECOVERED_PX against the truth. (With the surface
+    each: after three passes they were 0.3-1.8 px off and the biased one 2.4) brings the biased
+    camera back and leaves the true ones true, to RECOVERED_PX against the truth. (With the surface
     model's footprint margin of a build, 0.5, the biased camera stays at 2.2 px: the refinement
     trains on the bounds only, REFINE_FOOTPRINT_MARGIN.)"""
     ds_path = biased_dataset(tmp_path / "ds", size=48, views=4, bias_px={3: (4.0, -3.0)},

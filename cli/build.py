@@ -49,6 +49,12 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     p.add_argument("--refine-poses", action="store_true",
                    help="refine the cameras through the field first (render and compare; after --bundle-adjust when "
                         "both are given), writing the refined dataset to OUT/refined/")
+    p.add_argument("--refine-passes", type=int, default=1, metavar="N",
+                   help="with --refine-poses: refinements in a row, each a fresh field on the cameras the one before "
+                        "refined (refine-poses --passes; default 1)")
+    p.add_argument("--refine-datum", default="auto", metavar="DATUM",
+                   help="with --refine-poses: what holds the scene while the corrections move (refine-poses "
+                        "--datum: auto, lola, mean, median, first, none, image:NAME; default auto)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/field.pt")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an earlier build in --out (only a folder lunar-dem wrote), once the new one is complete")
@@ -98,7 +104,8 @@ def run(args) -> int:
     anchors = None if args.anchors is None else tuple(a for a in args.anchors.split(",") if a.strip())
     tiles = _tile_options(args)
     report = build(args.dataset, args.out, model=args.model, quality=args.quality, max_seconds=args.max_seconds,
-                   iters=args.iters, bundle_adjust=args.bundle_adjust, refine_poses=args.refine_poses, resume=args.resume,
+                   iters=args.iters, bundle_adjust=args.bundle_adjust, refine_poses=args.refine_poses,
+                   refine_passes=args.refine_passes, refine_datum=args.refine_datum, resume=args.resume,
                    overwrite=args.overwrite, seed=args.seed, anchors=anchors, lola_holdout=args.lola_holdout,
                    threads=args.threads, posting_m=args.tr,
                    t_srs=args.t_srs, progress=progress_enabled(args), checkpoint_seconds=args.checkpoint_interval,

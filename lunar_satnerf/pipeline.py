@@ -121,6 +121,10 @@ class BuildOptions:
     bundle_adjust: bool = False
     #: refine the cameras through the field (render and compare) before training, into ``OUT/refined/``
     refine_poses: bool = False
+    #: with ``refine_poses``: refinements in a row (``refine-poses --passes``)
+    refine_passes: int = 1
+    #: with ``refine_poses``: what holds the scene while the corrections move (``refine-poses --datum``)
+    refine_datum: str = "auto"
     #: continue from ``OUT/checkpoints/field.pt``
     resume: bool = False
     #: replace an earlier build in ``OUT`` (only a folder lunar-dem wrote; once the new one is complete)
@@ -308,6 +312,23 @@ def _check_options(opts: BuildOptions) -> None:
         raise ConfigError(f"--memory-gb must be a positive number of GiB, got {opts.memory_gb!r}")
     if not (isinstance(opts.checkpoint_seconds, (int, float)) and opts.checkpoint_seconds > 0):
         raise ConfigError(f"--checkpoint-interval must be a positive number of seconds, got {opts.checkpoint_seconds!r}")
+    _refine_options(opts)                  # refuses a bad --refine-passes or --refine-datum now
+
+
+def _refine_options(opts: BuildOptions) -> tuple:
+    """``(RefineOptions, PoseOptions)`` of ``--refine-poses``: the refinement's defaults with the
+    build's ``refine_passes`` and ``refine_datum``; :class:`ConfigError` naming the flag."""
+    from .pointing import PoseOptions
+    from .refine import RefineOptions
+
+    passes = opts.refine_passes
+    if isinstance(passes, bool) or not isinstance(passes, (int, np.integer)) or passes < 1:
+        raise ConfigError(f"--refine-passes must be an integer >= 1 (refinements in a row), got {passes!r}")
+    try:
+        poses = PoseOptions(datum=opts.refine_datum)
+    except ValueError as exc:
+        raise ConfigError(f"--refine-datum: {exc}") from None
+    return RefineOptions(passes=int(passes)), poses
 
 
 def _plan_grid(ds: Dataset, opts: BuildOptions):
@@ -514,8 +535,10 @@ def _refined_dataset(train_dir: Path, out: Path, opts: BuildOptions, progress: b
         report = json.loads((ref / REPORT_NAME).read_text())
     else:
         model = opts.model or DEFAULT_MODEL
-        report = refine_poses(train_dir, ref, model=model, quality=opts.quality, seed=int(opts.seed), iters=opts.iters,
-                              max_seconds=opts.max_seconds, progress=progress, overrides=dict(opts.overrides)).report
+        options, poses = _refine_options(opts)
+        report = refine_poses(train_dir, ref, options, poses, model=model, quality=opts.quality, seed=int(opts.seed),
+                              iters=opts.iters, max_seconds=opts.max_seconds, progress=progress,
+                              overrides=dict(opts.overrides)).report
     summary = {k: report.get(k) for k in ("summary", "lola", "datum", "training", "common_translation_m", "passes")}
     summary["images"] = [{k: e.get(k) for k in ("name", "status", "correction_px", "truth_error_before_px",
                                                  "truth_error_after_px")} for e in report["images"]]

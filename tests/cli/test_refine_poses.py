@@ -82,6 +82,24 @@ def test_build_refine_poses_trains_on_the_refined_dataset(tiny_ds, tmp_path, cap
     assert [r["pass"] for r in runs] == [1] and runs[0]["iters"] == 6
 
 
+def test_build_refine_options_reach_the_refinement(tiny_ds, tmp_path, capsys):
+    out = tmp_path / "b2"
+    assert main(["build", str(tiny_ds), "--out", str(out), *FAST, "--refine-poses", "--refine-passes", "2",
+                 "--refine-datum", "mean", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["refine_poses"]
+    assert [r["pass"] for r in report["passes"]] == [1, 2] and report["datum"]["mode"] == "mean"
+    assert json.loads((out / "refined" / REPORT_NAME).read_text())["options"]["passes"] == 2
+
+
+@pytest.mark.parametrize("flags, message", [(["--refine-passes", "0"], "--refine-passes must be an integer >= 1"),
+                                            (["--refine-datum", "medain"], "--refine-datum: option 'datum' must be")])
+def test_build_bad_refine_options_exit_2_writing_nothing(tiny_ds, tmp_path, capsys, flags, message):
+    out = tmp_path / "b3"
+    err = _fail(capsys, ["build", str(tiny_ds), "--out", str(out), *FAST, "--refine-poses", *flags])
+    assert message in err, err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("given, anchors", [([], ("lola",)), (["--anchors", "none"], ()),
                                             (["--anchors", "tiepoints"], ("tiepoints",)),
                                             (["--anchors", "lola", "--anchors", "tiepoints"], ("lola", "tiepoints"))])

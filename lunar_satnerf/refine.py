@@ -39,9 +39,8 @@ Steps 1-4 are a **pass**. ``RefineOptions.passes`` (default :data:`PASSES`) run 
 the cameras the pass before refined, with a fresh field and the whole budget (the intermediate
 datasets live in a temporary folder). The report's ``passes`` gives each pass's seconds, training
 PSNR, LOLA shift and, against the truth, its cameras' error; a camera's ``correction`` is the last
-pass's,
-and its ``total_correction_px`` the pixel motion from the given camera to the refined one (median
-and max over the same ground grid).
+pass's, and its ``total_correction_px`` the pixel motion from the given camera to the refined one
+(median and max over the same ground grid).
 
 Chaining: run :func:`lunar_satnerf.adjust.adjust_dataset` first (``write_manifest=True``) and
 refine its dataset: tie points first, photometric refinement after (``lunar-dem refine-poses
